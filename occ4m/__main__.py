@@ -1,0 +1,3 @@
+from occ4m.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,66 @@
+"""The `occ4m` command line (DESIGN.md, "Command line").
+
+Each subcommand lives in the part of the project that owns it and is imported only when called, so a host
+that installed only the memory service can still run `occ4m memory replay` without ManiSkill or torch.
+A subcommand entry point takes its own argv and returns an exit status.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+
+# command words -> (module, function, one-line help, distribution that provides it)
+COMMANDS: dict[tuple[str, ...], tuple[str, str, str, str]] = {
+    ("memory", "replay"): ("occ4m.memory.cli", "replay_main", "feed a DetectionFrame stream to the memory core", "occ4m-memory"),
+    ("schemas",): ("occ4m.schemas.export", "main", "write the JSON Schemas of every wire message", "occ4m-schemas"),
+    ("record",): ("occ4m.sim.record", "main", "record observation phases of the task suite", "occ4m-sim"),
+    ("perceive",): ("occ4m.perception.cli", "perceive_main", "run perception over recorded episodes", "occ4m-perception"),
+    ("eval",): ("occ4m.eval.cli", "main", "replay recordings to a method and score it", "occ4m-sim"),
+    ("up",): ("occ4m.launch", "main", "launch the services locally from compose.yaml", "occ4m"),
+    ("router",): ("occ4m.transport", "router_main", "run a Zenoh router (a Python session in router mode)", "occ4m"),
+    ("plan",): ("occ4m.planner.cli", "main", "plan a goal over a MemorySnapshot", "occ4m-planner"),
+    ("serve",): ("occ4m.services", "serve_main", "run one service (perception, memory, planner, executor, sim)", "occ4m"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: occ4m COMMAND [ARGS]", "", "commands:"]
+    for words, (_, _, text, _) in COMMANDS.items():
+        lines.append(f"  {' '.join(words):<16} {text}")
+    return "\n".join(lines)
+
+
+def _resolve(argv: Sequence[str]) -> tuple[tuple[str, ...], Callable[[list[str]], int]] | None:
+    for n in (2, 1):
+        words = tuple(argv[:n])
+        if words in COMMANDS:
+            module_name, func, _, dist = COMMANDS[words]
+            try:
+                module = importlib.import_module(module_name)
+            except ModuleNotFoundError as exc:
+                if exc.name and (exc.name == module_name or module_name.startswith(exc.name + ".")):
+                    raise SystemExit(
+                        f"occ4m {' '.join(words)}: {module_name} is not installed here (pip install {dist})"
+                    ) from None
+                raise
+            return words, getattr(module, func)
+    return None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in {"-h", "--help", "help"}:
+        print(_usage())
+        return 0
+    found = _resolve(args)
+    if found is None:
+        print(f"occ4m: unknown command {' '.join(args[:2])!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    words, entry = found
+    return int(entry(args[len(words):]) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""OCC4M executor: target binding, cue reprojection, base control and skills"""

@@ -1,0 +1,1 @@
+"""OCC4M memory: persistent world-frame object tracks, relations and the JSON object history"""

@@ -1,0 +1,1 @@
+"""OCC4M perception: text-prompted detectors and pixel-to-world back-projection"""

@@ -1,0 +1,1 @@
+"""OCC4M planner: goal + memory -> skill plan (rules, Gemini, OpenAI-compatible)"""
