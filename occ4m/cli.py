@@ -13,15 +13,40 @@ from collections.abc import Callable, Sequence
 
 # command words -> (module, function, one-line help, distribution that provides it)
 COMMANDS: dict[tuple[str, ...], tuple[str, str, str, str]] = {
-    ("memory", "replay"): ("occ4m.memory.cli", "replay_main", "feed a DetectionFrame stream to the memory core", "occ4m-memory"),
-    ("schemas",): ("occ4m.schemas.export", "main", "write the JSON Schemas of every wire message", "occ4m-schemas"),
+    ("memory", "replay"): (
+        "occ4m.memory.cli",
+        "replay_main",
+        "feed a DetectionFrame stream to the memory core",
+        "occ4m-memory",
+    ),
+    ("schemas",): (
+        "occ4m.schemas.export",
+        "main",
+        "write the JSON Schemas of every wire message",
+        "occ4m-schemas",
+    ),
     ("record",): ("occ4m.sim.record", "main", "record observation phases of the task suite", "occ4m-sim"),
-    ("perceive",): ("occ4m.perception.cli", "perceive_main", "run perception over recorded episodes", "occ4m-perception"),
+    ("perceive",): (
+        "occ4m.perception.cli",
+        "perceive_main",
+        "run perception over recorded episodes",
+        "occ4m-perception",
+    ),
     ("eval",): ("occ4m.eval.cli", "main", "replay recordings to a method and score it", "occ4m-sim"),
     ("up",): ("occ4m.launch", "main", "launch the services locally from compose.yaml", "occ4m"),
-    ("router",): ("occ4m.transport", "router_main", "run a Zenoh router (a Python session in router mode)", "occ4m"),
+    ("router",): (
+        "occ4m.transport",
+        "router_main",
+        "run a Zenoh router (a Python session in router mode)",
+        "occ4m",
+    ),
     ("plan",): ("occ4m.planner.cli", "main", "plan a goal over a MemorySnapshot", "occ4m-planner"),
-    ("serve",): ("occ4m.services", "serve_main", "run one service (perception, memory, planner, executor, sim)", "occ4m"),
+    ("serve",): (
+        "occ4m.services",
+        "serve_main",
+        "run one service (perception, memory, planner, executor, sim)",
+        "occ4m",
+    ),
 }
 
 
@@ -59,7 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"occ4m: unknown command {' '.join(args[:2])!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     words, entry = found
-    return int(entry(args[len(words):]) or 0)
+    return int(entry(args[len(words) :]) or 0)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,38 @@
+"""The wire contract of OCC4M: every message that crosses a service boundary (DESIGN.md, "Message contracts").
+
+Models validate and nothing else. Field names are fixed by DESIGN.md; extra fields may be added later, so
+incoming messages ignore unknown fields, while configuration files forbid them (a typo must not pass).
+"""
+
+from occ4m.schemas.camera import CameraFrame, CameraInfo
+from occ4m.schemas.detections import Detection, DetectionFrame
+from occ4m.schemas.memory import (
+    EventKind,
+    MemoryConfig,
+    MemoryEvent,
+    MemorySnapshot,
+    MotionEvent,
+    ObjectRecord,
+    TrackState,
+)
+from occ4m.schemas.plan import SKILLS, Cue, Plan, PlanStep, Skill, Target
+
+__all__ = [
+    "SKILLS",
+    "CameraFrame",
+    "CameraInfo",
+    "Cue",
+    "Detection",
+    "DetectionFrame",
+    "EventKind",
+    "MemoryConfig",
+    "MemoryEvent",
+    "MemorySnapshot",
+    "MotionEvent",
+    "ObjectRecord",
+    "Plan",
+    "PlanStep",
+    "Skill",
+    "Target",
+    "TrackState",
+]

@@ -1,0 +1,49 @@
+"""JSON Schema export of every wire message (`occ4m schemas --out DIR`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from pydantic import BaseModel
+
+from occ4m.schemas import (
+    CameraFrame,
+    Cue,
+    DetectionFrame,
+    MemoryConfig,
+    MemoryEvent,
+    MemorySnapshot,
+    Plan,
+)
+
+EXPORTED: tuple[type[BaseModel], ...] = (
+    CameraFrame,
+    DetectionFrame,
+    MemorySnapshot,
+    MemoryEvent,
+    MemoryConfig,
+    Plan,
+    Cue,
+)
+
+
+def json_schemas() -> dict[str, str]:
+    """File name -> JSON Schema text, deterministic."""
+    return {
+        f"{model.__name__}.schema.json": json.dumps(model.model_json_schema(), indent=2, sort_keys=True)
+        + "\n"
+        for model in EXPORTED
+    }
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="occ4m schemas", description=__doc__)
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[2] / "json")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, text in json_schemas().items():
+        (args.out / name).write_text(text)
+        print(args.out / name)
+    return 0

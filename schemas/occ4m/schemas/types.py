@@ -1,0 +1,33 @@
+"""Annotated field types shared by the message models."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import AfterValidator, ConfigDict, Field
+
+#: A finite float: NaN and +-inf are rejected wherever a coordinate, time or score is expected.
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Time = Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="seconds since the episode started")]
+
+#: A world point [x, y, z] in metres (world frame, z up).
+Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3, description="[x, y, z] in metres")]
+#: An image point [u, v] in pixels (u right, v down).
+Pixel = Annotated[list[Finite], Field(min_length=2, max_length=2, description="[u, v] in pixels")]
+
+
+def _label(value: str) -> str:
+    value = " ".join(value.split())
+    if not value:
+        raise ValueError("label must not be empty")
+    return value
+
+
+#: A semantic class such as "red cube": whitespace-normalised, never empty.
+Label = Annotated[str, Field(max_length=128), AfterValidator(_label)]
+
+#: Messages arriving from other services: strict types (no "1.0" for 1.0), unknown fields ignored.
+MESSAGE = ConfigDict(strict=True, extra="ignore", frozen=False)
+#: Configuration: strict types and unknown keys rejected, so a misspelt threshold is an error.
+CONFIG = ConfigDict(strict=True, extra="forbid")
