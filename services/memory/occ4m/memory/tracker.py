@@ -9,24 +9,38 @@ serialised snapshot is identical.
 
     memory = Memory(MemoryConfig())
     snapshot = memory.update(frame)
+
+The per-class assignments are solved together: pairs of different classes, and pairs outside the gate,
+are never candidates, so the candidate graph splits into independent pieces. A piece with one track and
+one detection is its own assignment; each larger piece is solved with scipy's `linear_sum_assignment`.
+This is exactly per-class gated Hungarian assignment, at a cost that grows with the ambiguous pieces only.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
+from pydantic import TypeAdapter
 from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from occ4m.geometry import Calibration, project_points
-from occ4m.memory.relations import Track, attach_to_cover, observe_motion, start_rest
-from occ4m.schemas import DetectionFrame, EventKind, MemoryConfig, MemoryEvent, MemorySnapshot, ObjectRecord
+from occ4m.memory.relations import nearest_cover, observe_motion
+from occ4m.memory.table import MISSING, NO_COVER, OUT_OF_VIEW, STATE_NAMES, VISIBLE, TrackTable
+from occ4m.schemas import DetectionFrame, EventKind, MemoryConfig, MemoryEvent, MemorySnapshot
 
-#: Cost standing for "outside the gate" in the assignment; larger than any sum of gated distances.
+#: Cost standing for "not a candidate" inside an ambiguous piece; exceeds any sum of gated distances.
 _INFEASIBLE = 1e6
+#: Above this many track x detection pairs, candidates come from a k-d tree instead of a dense matrix.
+_DENSE_PAIRS = 4096
 #: The event log kept for `events_since`; older events are dropped (their seq numbers are never reused).
 EVENT_LOG_SIZE = 10_000
+
+_JSON = TypeAdapter(dict[str, Any])
 
 
 class FrameRejected(ValueError):
@@ -38,11 +52,10 @@ class Memory:
 
     def __init__(self, config: MemoryConfig | None = None) -> None:
         self.config = config or MemoryConfig()
-        self._tracks: list[Track] = []
-        self._by_id: dict[str, Track] = {}
-        self._by_label: dict[str, list[Track]] = {}
+        self._table = TrackTable()
+        self._label_ids: dict[str, int] = {}
         self._covers = frozenset(self.config.cover_labels)
-        self._next_id = 0
+        self._allowed = frozenset(self.config.labels) if self.config.labels is not None else None
         self._t: float | None = None
         self._frame: int | None = None
         self._events: deque[MemoryEvent] = deque(maxlen=EVENT_LOG_SIZE)
@@ -51,24 +64,54 @@ class Memory:
     # -- reading -------------------------------------------------------------------------------------------
 
     @property
-    def tracks(self) -> list[Track]:
-        return list(self._tracks)
-
-    @property
     def t(self) -> float | None:
         return self._t
+
+    def __len__(self) -> int:
+        return self._table.n
 
     def events_since(self, seq: int = 0) -> list[MemoryEvent]:
         """Events with `seq >= seq`, oldest first (those still in the bounded log)."""
         return [e for e in self._events if e.seq >= seq]
 
+    def snapshot_dict(self) -> dict[str, Any]:
+        """The JSON object history as plain data, in DESIGN.md's field order."""
+        tb, n = self._table, self._table.n
+        position = np.round(tb.position[:n], 6).tolist()
+        first, last = tb.first_seen[:n].tolist(), tb.last_seen[:n].tolist()
+        misses, state, cover = tb.misses[:n].tolist(), tb.state[:n].tolist(), tb.cover[:n].tolist()
+        objects = []
+        for i in range(n):
+            events = []
+            for ev in tb.motion_events[i]:
+                now = position[i] if ev.position is None else [round(x, 6) for x in ev.position]
+                pre = [round(x, 6) for x in ev.pre_motion_position]
+                events.append({"start": ev.start, "pre_motion_position": pre, "position": now, "end": ev.end})
+            c = cover[i]
+            objects.append(
+                {
+                    "id": tb.ids[i],
+                    "label": tb.labels[i],
+                    "position": position[i],
+                    "state": STATE_NAMES[state[i]],
+                    "first_seen": first[i],
+                    "last_seen": last[i],
+                    "misses": misses[i],
+                    "motion_events": events,
+                    "contained_in": tb.ids[c] if c != NO_COVER else None,
+                    "inferred_position": position[c] if c != NO_COVER else None,
+                }
+            )
+        return {"t": self._t, "frame": self._frame, "objects": objects}
+
     def snapshot(self) -> MemorySnapshot:
-        """The JSON object history (DESIGN.md `MemorySnapshot`)."""
-        return MemorySnapshot(t=self._t, frame=self._frame, objects=[_record(tr) for tr in self._tracks])
+        """The JSON object history (DESIGN.md `MemorySnapshot`), validated."""
+        return MemorySnapshot.model_validate(self.snapshot_dict())
 
     def snapshot_json(self) -> bytes:
-        """The snapshot serialised once, byte-identical for identical histories."""
-        return self.snapshot().model_dump_json().encode()
+        """The snapshot serialised once, byte-identical for identical histories (same bytes as
+        `snapshot().model_dump_json()`)."""
+        return _JSON.dump_json(self.snapshot_dict())
 
     # -- writing -------------------------------------------------------------------------------------------
 
@@ -79,175 +122,182 @@ class Memory:
 
     def step(self, frame: DetectionFrame) -> list[MemoryEvent]:
         """Fold one frame into the memory; returns the events it caused. Raises FrameRejected, unchanged."""
-        points = self._checked_points(frame)
-        t, cfg = frame.t, self.config
+        points, labels = self._checked(frame)
+        cfg, tb, t, k = self.config, self._table, frame.t, frame.frame
         events: list[MemoryEvent] = []
+        n = tb.n
+        det_label = np.fromiter((self._label_id(lb) for lb in labels), np.int64, len(labels))
 
-        by_label: dict[str, list[int]] = {}
-        for i, det in enumerate(frame.detections):
-            by_label.setdefault(det.label, []).append(i)
+        pred = (
+            tb.position[:n]
+            + tb.velocity[:n] * np.minimum(t - tb.last_seen[:n], cfg.prediction_horizon_s)[:, None]
+        )
+        contained = np.flatnonzero(tb.cover[:n] != NO_COVER)
+        pred[contained] = tb.position[tb.cover[contained]]  # a contained object moves with its cover
+        rows, cols = self._associate(pred, tb.label_id[:n], points, det_label)
 
-        matched: set[int] = set()
-        for label in sorted(by_label.keys() | self._by_label.keys()):
-            tracks = self._by_label.get(label, [])
-            dets = by_label.get(label, [])
-            pairs = self._associate(tracks, [points[i] for i in dets], t) if tracks and dets else []
-            claimed = set()
-            for ti, dj in pairs:
-                track = tracks[ti]
-                self._observe(track, points[dets[dj]], t, frame.frame, events)
-                matched.add(id(track))
-                claimed.add(dj)
-            for dj, i in enumerate(dets):
-                if dj not in claimed:
-                    self._create(label, points[i], t, frame.frame, events)
-                    matched.add(id(self._tracks[-1]))
+        if rows.size:
+            self._observe(rows, points[cols], t, k, events)
+        is_new = np.ones(len(labels), bool)
+        is_new[cols] = False
+        for j in np.flatnonzero(is_new).tolist():
+            lb = labels[j]
+            i = tb.add(f"obj-{tb.n}", lb, int(det_label[j]), lb in self._covers, points[j], t)
+            self._emit(events, "track_created", i, t, k)
 
-        missed = [tr for tr in self._tracks if id(tr) not in matched]
-        if missed:
-            in_view = self._in_view([self._predict(tr, t) for tr in missed], frame)
-            for track, seen in zip(missed, in_view, strict=True):
-                newly_missing = track.misses == 0
-                track.misses += 1
-                track.state = "missing" if seen else "out_of_view"
-                if newly_missing and seen and track.cover is None and track.label not in self._covers:
-                    cover = attach_to_cover(track, self._cover_tracks(), cfg.containment_m)
-                    if cover is not None:
-                        self._emit(events, "containment", track, t, frame.frame, cover_id=cover.id)
-        self._t, self._frame = t, frame.frame
+        missed = np.ones(n, bool)
+        missed[rows] = False
+        missed_idx = np.flatnonzero(missed)
+        if missed_idx.size:
+            seen = self._in_view(pred[missed_idx], frame)
+            tb.misses[missed_idx] += 1
+            tb.state[missed_idx] = np.where(seen, MISSING, OUT_OF_VIEW)
+            candidates = missed_idx[
+                seen
+                & (tb.misses[missed_idx] == 1)
+                & (tb.cover[missed_idx] == NO_COVER)
+                & ~tb.is_cover[missed_idx]
+            ]
+            if candidates.size:
+                covers = np.flatnonzero(tb.is_cover[: tb.n])
+                for i in candidates.tolist():
+                    c = nearest_cover(tb, i, covers, cfg.containment_m)
+                    if c is not None:
+                        tb.cover[i] = c
+                        self._emit(events, "containment", i, t, k, cover_id=tb.ids[c])
+        self._t, self._frame = t, k
         return events
 
     # -- internals -----------------------------------------------------------------------------------------
 
-    def _checked_points(self, frame: DetectionFrame) -> list[np.ndarray]:
+    def _checked(self, frame: DetectionFrame) -> tuple[np.ndarray, list[str]]:
         """Validate the frame against the memory's state and config before anything changes."""
         if self._t is not None and frame.t < self._t:
             raise FrameRejected(f"time goes backwards: t={frame.t} after t={self._t}")
-        allowed = self.config.labels
-        if allowed is not None:
-            unknown = sorted({d.label for d in frame.detections} - set(allowed))
+        dets = frame.detections
+        labels = [d.label for d in dets]
+        if self._allowed is not None:
+            unknown = sorted(set(labels) - self._allowed)
             if unknown:
-                raise FrameRejected(f"unknown labels {unknown}; this memory accepts {sorted(allowed)}")
+                raise FrameRejected(f"unknown labels {unknown}; this memory accepts {sorted(self._allowed)}")
         if self.config.coordinates == "world":
-            return [np.array(d.position, dtype=np.float64) for d in frame.detections]
+            return np.array([d.position for d in dets], dtype=np.float64).reshape(-1, 3), labels
         w, h = frame.camera.width, frame.camera.height
-        points = []
-        for k, d in enumerate(frame.detections):
+        points = np.zeros((len(dets), 3))
+        for j, d in enumerate(dets):
             if d.pixel is None:
-                raise FrameRejected(f"detections[{k}] has no pixel, which image-plane coordinates need")
-            points.append(np.array([d.pixel[0] / w, d.pixel[1] / h, 0.0]))
-        return points
+                raise FrameRejected(f"detections[{j}] has no pixel, which image-plane coordinates need")
+            points[j, :2] = d.pixel[0] / w, d.pixel[1] / h
+        return points, labels
 
-    def _predict(self, track: Track, t: float) -> np.ndarray:
-        """Where the track should be at time t: its cover's pose if contained, else constant velocity."""
-        if track.cover is not None:
-            return track.cover.position
-        dt = min(t - track.last_seen, self.config.prediction_horizon_s)
-        return track.position + track.velocity * dt
+    def _label_id(self, label: str) -> int:
+        return self._label_ids.setdefault(label, len(self._label_ids))
 
-    def _associate(self, tracks: list[Track], dets: list[np.ndarray], t: float) -> list[tuple[int, int]]:
-        """Hungarian assignment on planar distance, gated at `gate_m` around each track's prediction."""
+    def _associate(
+        self, pred: np.ndarray, track_label: np.ndarray, obs: np.ndarray, det_label: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Per-class Hungarian assignment on planar distance, gated at `gate_m` around the predictions.
+        Returns matched (track rows, detection columns)."""
+        n, m = len(pred), len(obs)
+        empty = np.zeros(0, np.int64)
+        if n == 0 or m == 0:
+            return empty, empty
         gate = self.config.gate_m
-        if len(tracks) == 1 and len(dets) == 1:
-            p, d = self._predict(tracks[0], t), dets[0]
-            return [(0, 0)] if np.hypot(p[0] - d[0], p[1] - d[1]) <= gate else []
-        pred = np.array([self._predict(tr, t)[:2] for tr in tracks])
-        obs = np.array([d[:2] for d in dets])
-        cost = np.linalg.norm(pred[:, None, :] - obs[None, :, :], axis=2)
-        gated = cost > gate
-        cost[gated] = _INFEASIBLE
-        rows, cols = linear_sum_assignment(cost)
-        return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if not gated[r, c]]
-
-    def _observe(self, track: Track, p: np.ndarray, t: float, frame: int, events: list[MemoryEvent]) -> None:
-        """A detection matched this track: the only way its `position` changes."""
-        if track.misses == 0 and t > track.last_seen:
-            track.velocity = (p - track.position) / (t - track.last_seen)
+        if n * m <= _DENSE_PAIRS:
+            diff = pred[:, None, :2] - obs[None, :, :2]
+            dist = np.hypot(diff[..., 0], diff[..., 1])
+            r, c = np.nonzero((dist <= gate) & (track_label[:, None] == det_label[None, :]))
+            d = dist[r, c]
         else:
-            track.velocity = np.zeros(3)  # constant velocity is estimated from consecutive detections only
-        reappeared = track.misses > 0
-        was_contained = track.cover is not None
-        track.position = p
-        track.last_seen = t
-        track.misses = 0
-        track.state = "visible"
-        track.cover = None
-        if reappeared or was_contained:
-            self._emit(events, "reappearance", track, t, frame)
-        change = observe_motion(track, p, t, self.config)
-        if change is not None:
-            self._emit(events, change, track, t, frame)
+            pairs = cKDTree(pred[:, :2]).sparse_distance_matrix(
+                cKDTree(obs[:, :2]), gate, output_type="ndarray"
+            )
+            same = track_label[pairs["i"]] == det_label[pairs["j"]]
+            r, c, d = pairs["i"][same], pairs["j"][same], pairs["v"][same]
+            order = np.lexsort((c, r))  # the tree's pair order is not part of the contract
+            r, c, d = r[order].astype(np.int64), c[order].astype(np.int64), d[order]
+        if r.size == 0:
+            return empty, empty
+        lone = (np.bincount(r, minlength=n)[r] == 1) & (np.bincount(c, minlength=m)[c] == 1)
+        if lone.all():
+            return r, c
+        rows, cols = [r[lone]], [c[lone]]
+        ar, ac, ad = r[~lone], c[~lone], d[~lone]
+        graph = coo_matrix((np.ones(ar.size), (ar, ac + n)), shape=(n + m, n + m))
+        _, piece = connected_components(graph, directed=False)
+        for p in np.unique(piece[ar]).tolist():
+            sel = piece[ar] == p
+            pr, pc = np.unique(ar[sel]), np.unique(ac[sel])
+            cost = np.full((pr.size, pc.size), _INFEASIBLE)
+            cost[np.searchsorted(pr, ar[sel]), np.searchsorted(pc, ac[sel])] = ad[sel]
+            i, j = linear_sum_assignment(cost)
+            ok = cost[i, j] < _INFEASIBLE
+            rows.append(pr[i[ok]])
+            cols.append(pc[j[ok]])
+        return np.concatenate(rows), np.concatenate(cols)
 
-    def _create(self, label: str, p: np.ndarray, t: float, frame: int, events: list[MemoryEvent]) -> None:
-        track = Track(id=f"obj-{self._next_id}", label=label, position=p, first_seen=t, last_seen=t)
-        self._next_id += 1
-        start_rest(track, p)
-        self._tracks.append(track)
-        self._by_id[track.id] = track
-        self._by_label.setdefault(label, []).append(track)
-        self._emit(events, "track_created", track, t, frame)
+    def _observe(
+        self, idx: np.ndarray, p: np.ndarray, t: float, frame: int, events: list[MemoryEvent]
+    ) -> None:
+        """Detections matched tracks `idx`: the only way a track's `position` changes."""
+        tb = self._table
+        previous = tb.position[idx].copy()
+        dt = t - tb.last_seen[idx]
+        consecutive = (tb.misses[idx] == 0) & (dt > 0)  # constant velocity from consecutive detections only
+        velocity = np.zeros_like(p)
+        velocity[consecutive] = (p[consecutive] - previous[consecutive]) / dt[consecutive, None]
+        reappeared = idx[(tb.misses[idx] > 0) | (tb.cover[idx] != NO_COVER)].tolist()
+        tb.position[idx] = p
+        tb.velocity[idx] = velocity
+        tb.last_seen[idx] = t
+        tb.misses[idx] = 0
+        tb.state[idx] = VISIBLE
+        tb.cover[idx] = NO_COVER  # reappearance clears the containment edge
+        for i in reappeared:
+            self._emit(events, "reappearance", i, t, frame)
+        onsets, ends = observe_motion(tb, idx, p, previous, t, self.config)
+        for i in onsets:
+            self._emit(events, "motion_onset", i, t, frame)
+        for i in ends:
+            self._emit(events, "motion_end", i, t, frame)
 
-    def _cover_tracks(self) -> Iterable[Track]:
-        for label in sorted(self._covers):
-            yield from self._by_label.get(label, [])
-
-    def _in_view(self, points: list[np.ndarray], frame: DetectionFrame) -> list[bool]:
+    def _in_view(self, points: np.ndarray, frame: DetectionFrame) -> np.ndarray:
         """Whether each predicted point lies in front of the frame's camera and inside its image."""
-        pts = np.array(points)
         if self.config.coordinates == "image":
-            inside = (pts[:, 0] >= 0) & (pts[:, 0] < 1) & (pts[:, 1] >= 0) & (pts[:, 1] < 1)
-            return [bool(x) for x in inside]
+            return np.asarray(
+                (points[:, 0] >= 0) & (points[:, 0] < 1) & (points[:, 1] >= 0) & (points[:, 1] < 1)
+            )
         calib = Calibration.from_camera(frame.camera)
-        pix, depth = project_points(pts, calib)
+        pix, depth = project_points(points, calib)
         with np.errstate(invalid="ignore"):
-            inside = (
+            return np.asarray(
                 (depth > 0)
                 & (pix[:, 0] >= -0.5)
                 & (pix[:, 0] < calib.width - 0.5)
                 & (pix[:, 1] >= -0.5)
                 & (pix[:, 1] < calib.height - 0.5)
             )
-        return [bool(x) for x in inside]
 
     def _emit(
         self,
         events: list[MemoryEvent],
         kind: EventKind,
-        track: Track,
+        i: int,
         t: float,
         frame: int,
         cover_id: str | None = None,
     ) -> None:
+        tb = self._table
         event = MemoryEvent.model_construct(
             seq=self._next_seq,
             kind=kind,
             t=t,
             frame=frame,
-            track_id=track.id,
-            label=track.label,
-            position=_vec(track.position),
+            track_id=tb.ids[i],
+            label=tb.labels[i],
+            position=[round(x, 6) for x in tb.position[i].tolist()],
             cover_id=cover_id,
         )
         self._next_seq += 1
         self._events.append(event)
         events.append(event)
-
-
-def _vec(p: np.ndarray) -> list[float]:
-    return [round(float(x), 6) for x in p]
-
-
-def _record(track: Track) -> ObjectRecord:
-    cover = track.cover
-    return ObjectRecord.model_construct(
-        id=track.id,
-        label=track.label,
-        position=_vec(track.position),
-        state=track.state,
-        first_seen=track.first_seen,
-        last_seen=track.last_seen,
-        misses=track.misses,
-        motion_events=[ev.to_schema() for ev in track.motion_events],
-        contained_in=track.contained_in,
-        inferred_position=_vec(cover.position) if cover is not None else None,
-    )

@@ -1,0 +1,70 @@
+"""The memory's tracks as a table of arrays, one row per persistent object (a `Track` of the paper)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from occ4m.memory.relations import MotionRecord
+
+VISIBLE, MISSING, OUT_OF_VIEW = 0, 1, 2
+STATE_NAMES = ("visible", "missing", "out_of_view")
+NO_COVER = -1
+
+
+class TrackTable:
+    """Rows are tracks in creation order; a row is never deleted, so `id` and row stay bound."""
+
+    def __init__(self, capacity: int = 16) -> None:
+        self.n = 0
+        self.ids: list[str] = []
+        self.labels: list[str] = []
+        self.motion_events: list[list[MotionRecord]] = []
+        self._alloc(capacity)
+
+    def _alloc(self, capacity: int) -> None:
+        def grow(old: np.ndarray | None, shape: tuple[int, ...], dtype: type, fill: object = 0) -> np.ndarray:
+            new: np.ndarray = np.full(shape, fill, dtype=dtype)
+            if old is not None:
+                new[: self.n] = old[: self.n]
+            return new
+
+        get = self.__dict__.get
+        self.position = grow(get("position"), (capacity, 3), np.float64)  # last detected pose
+        self.velocity = grow(get("velocity"), (capacity, 3), np.float64)
+        self.first_seen = grow(get("first_seen"), (capacity,), np.float64)
+        self.last_seen = grow(get("last_seen"), (capacity,), np.float64)
+        self.misses = grow(get("misses"), (capacity,), np.int64)
+        self.state = grow(get("state"), (capacity,), np.int8)
+        self.cover = grow(get("cover"), (capacity,), np.int64, NO_COVER)  # containment edge: row of the cover
+        self.label_id = grow(get("label_id"), (capacity,), np.int64)
+        self.is_cover = grow(get("is_cover"), (capacity,), np.bool_, False)
+        self.rest_sum = grow(get("rest_sum"), (capacity, 3), np.float64)
+        self.rest_count = grow(get("rest_count"), (capacity,), np.int64)
+        self.moving = grow(get("moving"), (capacity,), np.bool_, False)
+        self.still = grow(get("still"), (capacity,), np.int64)
+        self.capacity = capacity
+
+    def add(self, track_id: str, label: str, label_id: int, is_cover: bool, p: np.ndarray, t: float) -> int:
+        if self.n == self.capacity:
+            self._alloc(2 * self.capacity)
+        i = self.n
+        self.n += 1
+        self.ids.append(track_id)
+        self.labels.append(label)
+        self.motion_events.append([])
+        self.position[i] = p
+        self.velocity[i] = 0.0
+        self.first_seen[i] = self.last_seen[i] = t
+        self.misses[i] = 0
+        self.state[i] = VISIBLE
+        self.cover[i] = NO_COVER
+        self.label_id[i] = label_id
+        self.is_cover[i] = is_cover
+        self.start_rest(i)
+        return i
+
+    def start_rest(self, i: int) -> None:
+        self.rest_sum[i] = self.position[i]
+        self.rest_count[i] = 1
+        self.moving[i] = False
+        self.still[i] = 0

@@ -1,0 +1,62 @@
+"""A stream builder for memory tests: a calibrated camera over a table and frames of labelled points."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from occ4m.schemas import CameraInfo, DetectionFrame
+
+
+def look_at(eye: Sequence[float], target: Sequence[float], width: int = 224, height: int = 224) -> CameraInfo:
+    """A 224x224 pinhole camera (90 deg fov) at `eye` looking at `target`, OpenCV convention, z up."""
+    eye_v, target_v = np.asarray(eye, float), np.asarray(target, float)
+    z = target_v - eye_v
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    t = -R @ eye_v
+    f = width / 2.0
+    return CameraInfo(
+        name="shoulder",
+        width=width,
+        height=height,
+        K=[[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]],
+        world_to_camera=np.hstack([R, t[:, None]]).tolist(),
+    )
+
+
+@dataclass
+class Stream:
+    """Frames at 10 Hz from a camera that may move; `frame(...)` appends one and returns it."""
+
+    camera: CameraInfo = field(default_factory=lambda: look_at([0.0, -0.5, 0.6], [0.0, 0.0, 0.0]))
+    dt: float = 0.1
+    frames: list[DetectionFrame] = field(default_factory=list)
+
+    def frame(self, *objects: tuple[str, Sequence[float]]) -> DetectionFrame:
+        k = len(self.frames)
+        f = DetectionFrame(
+            t=round(k * self.dt, 6),
+            frame=k,
+            camera=self.camera,
+            detections=[{"label": label, "position": [float(v) for v in p]} for label, p in objects],
+        )
+        self.frames.append(f)
+        return f
+
+    def move_camera(self, dx: float = 0.0, dy: float = 0.0) -> None:
+        T = np.asarray(self.camera.world_to_camera)
+        center = -T[:, :3].T @ T[:, 3] + np.array([dx, dy, 0.0])
+        T[:, 3] = -T[:, :3] @ center
+        self.camera = self.camera.model_copy(update={"world_to_camera": T.tolist()})
+
+
+@pytest.fixture
+def stream() -> Stream:
+    return Stream()

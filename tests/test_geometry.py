@@ -1,0 +1,77 @@
+"""Eq. 1 and its inverses: property tests of the round trip world -> pixel -> world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from occ4m.geometry import (
+    Calibration,
+    back_project_depth,
+    back_project_to_plane,
+    in_image,
+    project_points,
+    reproject,
+)
+
+
+def camera(eye, target, f=112.0, size=224) -> Calibration:
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    K = np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])
+    return Calibration(K=K, world_to_camera=np.hstack([R, (-R @ eye)[:, None]]), width=size, height=size)
+
+
+coord = st.floats(-0.4, 0.4, allow_nan=False)
+eyes = st.tuples(st.floats(-0.5, 0.5), st.floats(-0.9, -0.3), st.floats(0.3, 1.0))
+
+
+@settings(max_examples=200, deadline=None)
+@given(eye=eyes, x=coord, y=coord, h=st.floats(0.0, 0.1), f=st.floats(60, 400))
+def test_point_on_plane_round_trips_through_its_pixel(eye, x, y, h, f):
+    calib = camera(eye, (0.0, 0.0, 0.0), f=f)
+    point = np.array([x, y, h])
+    proj = reproject(point, calib)
+    assert proj.in_front
+    back = back_project_to_plane(proj.pixel, calib, height=h)
+    assert back is not None
+    np.testing.assert_allclose(back, point, atol=1e-7)
+
+
+@settings(max_examples=200, deadline=None)
+@given(eye=eyes, x=coord, y=coord, z=st.floats(-0.2, 0.3))
+def test_depth_back_projection_inverts_projection(eye, x, y, z):
+    calib = camera(eye, (0.0, 0.0, 0.0))
+    point = np.array([x, y, z])
+    proj = reproject(point, calib)
+    np.testing.assert_allclose(back_project_depth(proj.pixel, proj.depth, calib), point, atol=1e-7)
+
+
+def test_reprojection_matches_the_pinhole_formula_and_visibility_tests():
+    calib = camera((0.0, -0.5, 0.5), (0.0, 0.0, 0.0))
+    p = np.array([0.05, 0.02, 0.0])
+    cam = calib.world_to_camera @ np.append(p, 1.0)
+    expected = (calib.K @ cam)[:2] / cam[2]
+    proj = reproject(p, calib)
+    np.testing.assert_allclose(proj.pixel, expected)
+    assert proj.visible
+    behind = reproject([0.0, -2.0, 1.5], calib)  # behind the camera
+    assert not behind.in_front and not behind.visible
+    far_left = reproject([-5.0, 0.0, 0.0], calib)
+    assert far_left.in_front and not far_left.in_image
+    pix, depth = project_points([[0.0, -2.0, 1.5], p], calib)
+    assert np.isnan(pix[0]).all() and depth[0] < 0 and np.allclose(pix[1], expected)
+    assert in_image([-0.5, 0.0], 224, 224) and not in_image([223.5, 0.0], 224, 224)
+
+
+def test_ray_parallel_to_or_away_from_the_plane_gives_no_point():
+    level = camera((0.0, -0.5, 0.3), (0.0, 0.5, 0.3))  # looking horizontally
+    assert back_project_to_plane([112.0, 112.0], level, height=0.0) is None  # the centre ray is parallel
+    assert back_project_to_plane([112.0, 10.0], level, height=0.0) is None  # upward ray: behind
+    with pytest.raises(ValueError, match="positive finite"):
+        back_project_depth([1.0, 1.0], float("nan"), level)
