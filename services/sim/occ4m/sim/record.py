@@ -1,0 +1,243 @@
+"""``occ4m record``: record each observation phase once (frames, calibration, ground truth, goal, end state).
+
+    occ4m record --task T1c --seeds 0-49 --out DIR [--jobs N] [--stock]
+
+``--task`` takes one task, a comma-separated list or ``all``; ``--seeds`` a range ``A-B`` (inclusive) and/or
+a comma-separated list. Episodes already complete in DIR are skipped unless ``--force``. Format:
+``occ4m.sim.recording``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from occ4m.sim.recording import FRAME_KEYS, VISIBLE_MIN_PX, EpisodeMeta, episode_dir, save_episode
+
+ALL_TASKS = ["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"]
+
+
+def parse_seeds(text: str) -> list[int]:
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part:
+            a, b = part.split("-", 1)
+            seeds.extend(range(int(a), int(b) + 1))
+        else:
+            seeds.append(int(part))
+    return seeds
+
+
+def parse_tasks(text: str) -> list[str]:
+    if text.strip().lower() == "all":
+        return list(ALL_TASKS)
+    tasks = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in tasks if t not in ALL_TASKS]
+    if bad:
+        raise SystemExit(f"occ4m record: unknown task(s) {bad}; choose from {ALL_TASKS}")
+    return tasks
+
+
+def make_env(task: str, lowpoly: bool = True) -> Any:
+    """A ManiSkill env of the task (CPU simulation and rendering, one sub-scene)."""
+    import gymnasium as gym
+
+    from occ4m.sim.envs import ENV_IDS
+
+    return gym.make(
+        ENV_IDS[task],
+        obs_mode="rgb+segmentation",
+        sim_backend="cpu",
+        render_backend="cpu",
+        num_envs=1,
+        control_mode="pd_joint_pos",
+        lowpoly=lowpoly,
+    )
+
+
+def _to_numpy(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _to_numpy(v) for k, v in x.items()}
+    if hasattr(x, "cpu"):
+        return x.cpu().numpy()
+    return x
+
+
+def _to_torch(x: Any) -> Any:
+    import torch
+
+    if isinstance(x, dict):
+        return {k: _to_torch(v) for k, v in x.items()}
+    if isinstance(x, np.ndarray):
+        return torch.as_tensor(x)
+    return x
+
+
+def restore_end_state(env: Any, seed: int, state: dict[str, Any]) -> None:
+    """Put ``env`` (of the episode's task) exactly where the recording of ``seed`` ended: reset with the seed
+    (which rebuilds the script and its ground truth), then load the saved simulator state."""
+    env.reset(seed=seed)
+    u = env.unwrapped
+    u.frame_index = u.num_frames - 1
+    u.set_state_dict(_to_torch(state))
+    u.agent.controller.reset()
+
+
+def record_episode(env: Any, task: str, seed: int, out: str | Path) -> Path:
+    """Run one seed's observation phase and write ``out/<task>_<seed>/``."""
+    from occ4m.sim.envs import ENV_IDS
+    from occ4m.sim.envs.base import DT
+    from occ4m.sim.layout import TABLE_HEIGHT
+
+    env.reset(seed=seed)
+    u = env.unwrapped
+    script = u.script
+    names = list(script.objects)
+    seg_ids = np.array(u.seg_ids(names))
+    n = u.num_frames
+    computed = ("t", "object_present")
+    frames: dict[str, list[np.ndarray]] = {k: [] for k in FRAME_KEYS if k not in computed}
+    for i in range(n):
+        u.set_frame(i)
+        shot = u.render_frame(segmentation=True)
+        for cam in ("shoulder", "wrist"):
+            frames[f"{cam}_rgb"].append(shot[cam]["rgb"])
+            frames[f"{cam}_K"].append(shot[cam]["K"])
+            frames[f"{cam}_world_to_camera"].append(shot[cam]["world_to_camera"])
+        seg = shot["shoulder"]["segmentation"]
+        counts = np.array([(seg == s).sum() for s in seg_ids])
+        frames["object_visible"].append(counts >= VISIBLE_MIN_PX)
+        frames["base_pose"].append(u.base_pose())
+        frames["object_poses"].append(u.object_poses(names))
+    arrays = {k: np.stack(v) for k, v in frames.items()}
+    arrays["t"] = np.arange(n, dtype=np.float64) * DT
+    arrays["object_present"] = np.isfinite(script.positions).all(axis=-1)
+    arrays["object_visible"] &= arrays["object_present"]
+    end_state = _to_numpy(u.get_state_dict())
+    extra = u.episode_meta()
+    objects = extra.pop("objects")
+    vocabulary = list(dict.fromkeys(o["label"] for o in objects))
+    meta = EpisodeMeta(
+        task=task,
+        env_id=ENV_IDS[task],
+        seed=seed,
+        vocabulary=vocabulary,
+        objects=objects,
+        num_frames=n,
+        dt=DT,
+        t=[round(float(t), 6) for t in arrays["t"]],
+        table_height=TABLE_HEIGHT,
+        cameras={
+            cam: {"width": int(arrays[f"{cam}_rgb"].shape[2]), "height": int(arrays[f"{cam}_rgb"].shape[1])}
+            for cam in ("shoulder", "wrist")
+        },
+        robot=u.agent.uid,
+        lowpoly=u.lowpoly,
+        **extra,
+    )
+    return save_episode(episode_dir(out, task, seed), meta, arrays, end_state)
+
+
+_WORKER_ENV: dict[str, Any] = {}
+
+
+def _worker_env(task: str, lowpoly: bool) -> Any:
+    key = f"{task}:{lowpoly}"
+    if key not in _WORKER_ENV:
+        for old in list(_WORKER_ENV):
+            _WORKER_ENV.pop(old).close()
+        _WORKER_ENV[key] = make_env(task, lowpoly)
+    return _WORKER_ENV[key]
+
+
+def _record_job(job: tuple[str, int, str, bool]) -> tuple[str, int, str]:
+    task, seed, out, lowpoly = job
+    env = _worker_env(task, lowpoly)
+    path = record_episode(env, task, seed, out)
+    return task, seed, str(path)
+
+
+def record_many(
+    tasks: list[str],
+    seeds: list[int],
+    out: str | Path,
+    jobs: int = 1,
+    lowpoly: bool = True,
+    force: bool = False,
+    progress: bool = True,
+) -> list[Path]:
+    """Record every (task, seed); ``jobs`` worker processes (each keeps one env per task)."""
+    out = Path(out)
+    todo = [
+        (t, s, str(out), lowpoly)
+        for t in tasks
+        for s in seeds
+        if force or not (episode_dir(out, t, s) / "episode.json").exists()
+    ]
+    done = [episode_dir(out, t, s) for t in tasks for s in seeds]
+    bar: Any = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc="record", unit="ep", file=sys.stderr)
+
+    def results() -> Iterator[tuple[str, int, str]]:
+        if jobs <= 1:
+            for job in todo:
+                yield _record_job(job)
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(jobs) as pool:
+                # chunks of one task keep each worker's env
+                yield from pool.imap_unordered(_record_job, todo, chunksize=max(1, len(seeds) // jobs))
+
+    for task, seed, _ in results():
+        if bar is not None:
+            bar.set_postfix_str(f"{task}_{seed}")
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return done
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="occ4m record", description="record observation phases of the task suite"
+    )
+    ap.add_argument("--task", "--tasks", dest="task", required=True, help="T1,T1b,T1c,T2,T3,T4,T5,T6 or all")
+    ap.add_argument("--seeds", default="0-49", help="e.g. 0-49 or 0,3,7")
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes")
+    ap.add_argument("--stock", action="store_true", help="stock Panda visuals instead of low-poly (slow)")
+    ap.add_argument("--force", action="store_true", help="re-record episodes that exist")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    tasks = parse_tasks(args.task)
+    seeds = parse_seeds(args.seeds)
+    jobs = max(1, min(args.jobs, os.cpu_count() or 1, len(tasks) * len(seeds)))
+    paths = record_many(
+        tasks,
+        seeds,
+        args.out,
+        jobs=jobs,
+        lowpoly=not args.stock,
+        force=args.force,
+        progress=not args.no_progress,
+    )
+    print(f"recorded {len(paths)} episodes in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
