@@ -57,7 +57,7 @@ class BaseTrajectory:
         return 0.5 * peak * ramp + peak * (t - ramp)
 
     def speed(self, t: float) -> float:
-        peak, ramp = self._ramp
+        peak, _ = self._ramp
         total = self.duration
         if t <= 0 or t >= total:
             return 0.0

@@ -30,6 +30,6 @@ def draw_ring(
     if pixel is None or not np.all(np.isfinite(pixel)):
         return out
     shift = 4  # OpenCV fixed-point: coordinates in 1/16 pixel
-    center = (int(round(pixel[0] * (1 << shift))), int(round(pixel[1] * (1 << shift))))
+    center = (round(pixel[0] * (1 << shift)), round(pixel[1] * (1 << shift)))
     cv2.circle(out, center, radius << shift, color, thickness, lineType=cv2.LINE_AA, shift=shift)
     return out
