@@ -1,0 +1,218 @@
+"""The embedded default detector: colour and shape segmentation with OpenCV, no weights.
+
+It answers the same noun phrases as SAM 3 ("red cube", "grey cover") for the simulated scenes: the
+colour word picks an HSV range, connected components of that range are instances, and size and shape
+filters (area, solidity, aspect) drop what is not an object. Touching same-colour instances are split
+at the saddle of their distance transform. Grey is a narrow band of low saturation and middle value, so
+the light links and the dark hand of the robot fall outside it, and components touching the image border
+(where the arm enters the view) are not trusted for grey.
+
+Speed: HSV conversion happens once per image and is shared by every phrase of `detect_all`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from occ4m.perception.config import OfflineDetectorConfig
+from occ4m.perception.detector import Instance, RGBImage, as_rgb, instance_from_mask, suppress
+
+#: Hue ranges (OpenCV hue, 0..179) of the chromatic colour words; red wraps around 0.
+HUES: dict[str, tuple[tuple[int, int], ...]] = {
+    "red": ((0, 7), (170, 179)),
+    "orange": ((8, 19),),
+    "yellow": ((20, 34),),
+    "green": ((35, 84),),
+    "cyan": ((85, 99),),
+    "blue": ((100, 129),),
+    "purple": ((130, 149),),
+    "magenta": ((150, 169),),
+    "pink": ((150, 169),),
+}
+ACHROMATIC = ("grey", "gray", "white", "black")
+COLOURS = (*HUES, *ACHROMATIC)
+
+#: Nouns of objects with a visible side (two flat-shaded tones from the shoulder camera's pitch) and of
+#: flat ones (one tone): a "green cube" and a "green sign" in one scene are told apart by this.
+SOLID_NOUNS = frozenset({"cube", "cubes", "block", "box", "cover", "cup", "container", "bowl", "mug"})
+FLAT_NOUNS = frozenset({"marker", "disc", "disk", "sign", "plate", "pad", "card", "sheet", "tile"})
+
+
+@dataclass(frozen=True)
+class Phrase:
+    """A noun phrase read as <colour> <noun>, e.g. "grey cover"."""
+
+    text: str
+    colour: str
+    noun: str
+
+
+def parse_phrase(text: str) -> Phrase:
+    """The colour word and the noun of a phrase; ValueError when it has no colour word."""
+    words = text.lower().replace("-", " ").split()
+    colours = [w for w in words if w in COLOURS]
+    if not words or len(colours) != 1:
+        raise ValueError(
+            f"the offline detector needs exactly one colour word ({', '.join(COLOURS)}) in a phrase, "
+            f"got {text!r}"
+        )
+    return Phrase(text=" ".join(text.split()), colour=colours[0], noun=words[-1])
+
+
+def flat_fraction(values: NDArray[np.uint8]) -> float:
+    """Share of an instance's pixels within +-4 of its most common brightness: about 1 for a flat object
+    seen from above (one face), about 0.5 for a box (top and side in two tones)."""
+    if values.size == 0:
+        return 0.0
+    hist = np.bincount(values.ravel(), minlength=256).astype(np.float64)
+    window = np.convolve(hist, np.ones(9), mode="same")
+    return float(window.max() / values.size)
+
+
+class _Prepared:
+    """One image's HSV planes, computed once and shared by every phrase."""
+
+    def __init__(self, rgb: RGBImage) -> None:
+        self.rgb = rgb
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        h, s, v = cv2.split(hsv)
+        self.h: NDArray[np.uint8] = np.asarray(h, dtype=np.uint8)
+        self.s: NDArray[np.uint8] = np.asarray(s, dtype=np.uint8)
+        self.v: NDArray[np.uint8] = np.asarray(v, dtype=np.uint8)
+        self.area = rgb.shape[0] * rgb.shape[1]
+        self._masks: dict[str, NDArray[np.uint8]] = {}
+
+    def colour_mask(self, colour: str, cfg: OfflineDetectorConfig) -> NDArray[np.uint8]:
+        if colour not in self._masks:
+            self._masks[colour] = _colour_mask(self, colour, cfg)
+        return self._masks[colour]
+
+
+def _colour_mask(img: _Prepared, colour: str, cfg: OfflineDetectorConfig) -> NDArray[np.uint8]:
+    s, v, h = img.s, img.v, img.h
+    if colour in HUES:
+        chroma = (s >= cfg.min_saturation) & (v >= cfg.min_value)
+        hue = np.zeros_like(chroma)
+        for lo, hi in HUES[colour]:
+            hue |= (h >= lo) & (h <= hi)
+        mask = chroma & hue
+    elif colour in ("grey", "gray"):
+        lo, hi = cfg.grey_value
+        mask = (s <= cfg.grey_max_saturation) & (v >= lo) & (v <= hi)
+    elif colour == "white":
+        mask = (s <= cfg.grey_max_saturation) & (v > cfg.grey_value[1])
+    else:  # black
+        mask = v < cfg.grey_value[0]
+    out = mask.astype(np.uint8)
+    if cfg.open_kernel > 1:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.open_kernel, cfg.open_kernel))
+        out = np.asarray(cv2.morphologyEx(out, cv2.MORPH_OPEN, k), dtype=np.uint8)
+    return out
+
+
+def _shape_ok(component: NDArray[np.uint8], cfg: OfflineDetectorConfig) -> tuple[bool, float]:
+    """(passes the shape filters, solidity) of one component mask."""
+    contours, _ = cv2.findContours(component, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return False, 0.0
+    contour = max(contours, key=cv2.contourArea)
+    area = float(np.count_nonzero(component))
+    hull_area = float(cv2.contourArea(cv2.convexHull(contour)))
+    solidity = min(1.0, area / hull_area) if hull_area > 0 else 0.0
+    (_, _), (w, h), _ = cv2.minAreaRect(contour)
+    aspect = max(w, h) / max(1.0, min(w, h))
+    return solidity >= cfg.min_solidity and aspect <= cfg.max_aspect, solidity
+
+
+def _split(component: NDArray[np.uint8], min_area: float) -> list[NDArray[np.uint8]]:
+    """Split a blob of touching instances at the saddles of its distance transform (watershed on
+    markers from the distance peaks). Returns [] when it finds fewer than two parts."""
+    dist = cv2.distanceTransform(component, cv2.DIST_L2, 3)
+    peak = float(dist.max())
+    if peak < 2.0:
+        return []
+    _, cores = cv2.threshold(dist, 0.6 * peak, 255, cv2.THRESH_BINARY)
+    n, markers = cv2.connectedComponents(cores.astype(np.uint8))
+    if n <= 2:  # background + one core: a single instance
+        return []
+    markers = markers.astype(np.int32) + 1
+    markers[(component > 0) & (cores == 0)] = 0  # unknown: to be flooded
+    canvas = cv2.cvtColor(component * 255, cv2.COLOR_GRAY2BGR)
+    cv2.watershed(canvas, markers)
+    parts = []
+    for label in range(2, n + 1):
+        part = ((markers == label) & (component > 0)).astype(np.uint8)
+        if np.count_nonzero(part) >= min_area:
+            parts.append(part)
+    return parts if len(parts) >= 2 else []
+
+
+class OfflineDetector:
+    """Colour-and-shape instance detector for the simulated scenes (see the module docstring)."""
+
+    name = "offline"
+
+    def __init__(self, config: OfflineDetectorConfig | None = None) -> None:
+        self.config = config or OfflineDetectorConfig()
+
+    def supports(self, phrase: str) -> bool:
+        try:
+            parse_phrase(phrase)
+        except ValueError:
+            return False
+        return True
+
+    def detect(self, rgb: RGBImage, phrase: str) -> list[Instance]:
+        return self._detect(_Prepared(as_rgb(rgb)), parse_phrase(phrase))
+
+    def detect_all(self, rgb: RGBImage, phrases: Sequence[str]) -> dict[str, list[Instance]]:
+        parsed = [parse_phrase(p) for p in phrases]
+        img = _Prepared(as_rgb(rgb))
+        return {p.text: self._detect(img, p) for p in parsed}
+
+    def _detect(self, img: _Prepared, phrase: Phrase) -> list[Instance]:
+        cfg = self.config
+        mask = img.colour_mask(phrase.colour, cfg)
+        min_area = cfg.min_area * img.area
+        max_area = cfg.max_area * img.area
+        height, width = mask.shape
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        out: list[Instance] = []
+        for i in range(1, n):
+            x, y, w, h, area = (int(c) for c in stats[i])
+            if area < min_area or area > 2 * max_area:
+                continue
+            touches_border = x == 0 or y == 0 or x + w == width or y + h == height
+            if touches_border and (cfg.reject_border or phrase.colour in ACHROMATIC):
+                # cut by the border its centroid is not the object's; an achromatic blob at the border is
+                # the robot entering the view or the floor, never trusted
+                continue
+            component = (labels[y : y + h, x : x + w] == i).astype(np.uint8)
+            ok, solidity = _shape_ok(component, cfg)
+            parts = [component] if ok and area <= max_area else []
+            if not parts and cfg.split_instances:
+                parts = [p for p in _split(component, min_area) if _shape_ok(p, cfg)[0]]
+            for part in parts:
+                if not min_area <= np.count_nonzero(part) <= max_area:
+                    continue
+                full = np.zeros((height, width), dtype=bool)
+                full[y : y + h, x : x + w] = part > 0
+                if not self._form_ok(img, full, phrase):
+                    continue
+                score = solidity if part is component else _shape_ok(part, cfg)[1]
+                inst = instance_from_mask(phrase.text, full, score)
+                if inst is not None:
+                    out.append(inst)
+        return suppress(out, 0.5)
+
+    def _form_ok(self, img: _Prepared, mask: NDArray[np.bool_], phrase: Phrase) -> bool:
+        """A solid noun needs two tones, a flat noun one (see `flat_fraction`); other nouns pass."""
+        if phrase.noun not in SOLID_NOUNS and phrase.noun not in FLAT_NOUNS:
+            return True
+        flat = flat_fraction(img.v[mask]) >= self.config.flat_fraction
+        return flat == (phrase.noun in FLAT_NOUNS)
