@@ -16,11 +16,15 @@ import pytest
 ROOT = Path(__file__).resolve().parent
 TEST_TASKS = ["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"]
 TEST_SEEDS = [0, 1]
+#: sim modules that only read recordings: editing them must not invalidate the cache
+_NOT_RECORDED = {"oracle.py"}
 
 
 def _sim_source_hash() -> str:
     h = hashlib.sha256()
     for path in sorted((ROOT / "services/sim/occ4m/sim").rglob("*.py")):
+        if path.name in _NOT_RECORDED:
+            continue
         h.update(path.relative_to(ROOT).as_posix().encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
