@@ -1,0 +1,80 @@
+"""Planner configuration: backend choice, model names, endpoints and keys (from the environment by default).
+
+JSON config files (`occ4m plan --config CFG.json`) use the same field names and reject unknown keys:
+`{"gemini": {"model": "gemini-2.5-flash"}, "openai": {"base_url": "http://localhost:11434/v1",
+"model": "qwen2.5:7b"}, "retries": 0}`.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Backend = Literal["rules", "gemini", "openai"]
+BACKENDS: tuple[str, ...] = ("rules", "gemini", "openai")
+
+_CONFIG = ConfigDict(extra="forbid")
+
+
+class GeminiConfig(BaseModel):
+    """google-genai client settings. The key comes from `api_key`, else $GEMINI_API_KEY, else
+    $GOOGLE_API_KEY; `base_url` (else $OCC4M_GEMINI_BASE_URL) points the client at another endpoint."""
+
+    model_config = _CONFIG
+
+    model: str = Field(default_factory=lambda: os.environ.get("OCC4M_GEMINI_MODEL", "gemini-2.5-flash"))
+    api_key: str | None = None
+    base_url: str | None = Field(default_factory=lambda: os.environ.get("OCC4M_GEMINI_BASE_URL") or None)
+    timeout_s: float = Field(120.0, gt=0)
+    temperature: float = Field(0.0, ge=0)
+
+    def key(self) -> str | None:
+        return self.api_key or os.environ.get("GEMINI_API_KEY") or os.environ.get("GOOGLE_API_KEY")
+
+
+class OpenAIConfig(BaseModel):
+    """openai client settings for any OpenAI-compatible server (OpenAI, Ollama, vLLM, llama.cpp server).
+
+    `base_url` else $OPENAI_BASE_URL (e.g. http://localhost:11434/v1 for Ollama); key from `api_key`, else
+    $OPENAI_API_KEY (local servers usually need none); model else $OCC4M_OPENAI_MODEL.
+    `response_format` picks how JSON is requested: a JSON Schema (structured output), plain JSON mode, or
+    nothing (the answer is still validated)."""
+
+    model_config = _CONFIG
+
+    model: str = Field(default_factory=lambda: os.environ.get("OCC4M_OPENAI_MODEL", "gpt-4o-mini"))
+    api_key: str | None = None
+    base_url: str | None = Field(default_factory=lambda: os.environ.get("OPENAI_BASE_URL") or None)
+    timeout_s: float = Field(120.0, gt=0)
+    temperature: float = Field(0.0, ge=0)
+    response_format: Literal["json_schema", "json_object", "none"] = "json_schema"
+
+    def key(self) -> str | None:
+        return self.api_key or os.environ.get("OPENAI_API_KEY")
+
+
+class PlannerConfig(BaseModel):
+    """Everything a planner call needs besides the goal, the memory and the places."""
+
+    model_config = _CONFIG
+
+    backend: Backend = "rules"
+    gemini: GeminiConfig = Field(default_factory=GeminiConfig)
+    openai: OpenAIConfig = Field(default_factory=OpenAIConfig)
+    retries: int = Field(
+        0,
+        ge=0,
+        le=5,
+        description="re-ask a model after a malformed answer this many times (paper: 0, not re-prompted)",
+    )
+    copy_tolerance_m: float | None = Field(
+        0.005,
+        gt=0,
+        description="a model's point must lie this close to a coordinate in memory or the places "
+        "(it copies, never estimates); null disables the check",
+    )
+    navigate: bool | None = Field(
+        None, description="rules: navigate before every pick/place (default: only when the goal names tables)"
+    )

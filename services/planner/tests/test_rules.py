@@ -1,0 +1,225 @@
+"""The rules backend on hand-made memories (scripted detection streams folded by the real memory core): every
+task family's goal, paraphrases with other colours and labels, ambiguity and goals it cannot compile."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from occ4m.planner import AmbiguousMemory, GoalNotUnderstood, MemoryQueryError, PlanningError, plan
+from occ4m.schemas import MemorySnapshot, ObjectRecord
+
+T1 = "Put the {a} cube where the {b} cube was."
+T2 = (
+    "Put the blue cube on the first marker that appeared and the red cube on the second marker that appeared."
+)
+T3 = "Pick up the cube that moved second and place it where the cube that moved first was before it moved."
+T4 = "Pick up the cover that is hiding the red cube."
+T5 = "Take the {c} cube from table B and place it where the {c} sign was on table A."
+T6 = (
+    "The cubes were red or green before they all turned blue. Put the cubes that were red in the left bin and "
+    "the cubes that were green in the right bin."
+)
+
+
+def same_steps(got: list[dict[str, Any]], want: list[dict[str, Any]], tol: float = 1e-3) -> bool:
+    if len(got) != len(want):
+        return False
+    for g, w in zip(got, want, strict=True):
+        if g["skill"] != w["skill"]:
+            return False
+        if "track_id" in w["target"]:
+            if g["target"] != w["target"]:
+                return False
+        elif "point" not in g["target"] or math.dist(g["target"]["point"], w["target"]["point"]) > tol:
+            return False
+    return True
+
+
+def check(goal: str, case: tuple[MemorySnapshot, list[dict[str, Any]]], steps_of: Any, **kw: Any) -> None:
+    snapshot, want = case
+    result = plan(goal, snapshot, **kw)
+    assert result.backend == "rules" and result.goal == goal
+    assert same_steps(steps_of(result), want), (steps_of(result), want)
+
+
+@pytest.mark.parametrize("colours", [("red", "green"), ("orange", "magenta"), ("green", "red")])
+def test_t1_last_location(scenes: Any, steps_of: Any, colours: tuple[str, str]) -> None:
+    check(T1.format(a=colours[0], b=colours[1]), scenes.t1(colours), steps_of)
+
+
+@pytest.mark.parametrize(
+    "goal",
+    [
+        "Place the {a} cube at the last location of the {b} cube",
+        "move the {a} block to where the {b} block used to be",
+        "Pick up the {a} cube and put it where the {b} cube was",
+        "put the {a} cube at the {b} cube's old spot.",
+        "Put the {a} cube back where the {b} cube was last seen",
+    ],
+)
+def test_t1_paraphrases(scenes: Any, steps_of: Any, goal: str) -> None:
+    check(goal.format(a="orange", b="cyan"), scenes.t1(("orange", "cyan")), steps_of)
+
+
+@pytest.mark.parametrize(
+    "goal",
+    [
+        T2,
+        "Put the blue cube on the marker that appeared first and the red cube on the marker that appeared second",
+        "place the blue cube onto the first marker to appear, then the red cube onto the second one",
+        "Put the blue cube on the first green marker and the red cube on the second",
+    ],
+)
+def test_t2_appearance_order(scenes: Any, steps_of: Any, goal: str) -> None:
+    check(goal, scenes.t2(), steps_of)
+
+
+@pytest.mark.parametrize(
+    "goal",
+    [
+        T3,
+        "Pick the second cube that moved and put it at the first mover's pre-motion pose",
+        "take the cube that moved second and place it where the first cube to move started",
+        "Pick up the second mover and place it at the pre-motion position of the first cube that moved",
+    ],
+)
+def test_t3_movers(scenes: Any, steps_of: Any, goal: str) -> None:
+    check(goal, scenes.t3(), steps_of)
+
+
+@pytest.mark.parametrize("turns", [1, 2])
+@pytest.mark.parametrize(
+    "goal",
+    [T4, "pick up the grey cup containing the red cube", "Lift the cover under which the red cube is hidden"],
+)
+def test_t4_containment(scenes: Any, steps_of: Any, goal: str, turns: int) -> None:
+    check(goal, scenes.t4(turns), steps_of)
+
+
+@pytest.mark.parametrize("colour", ["red", "magenta", "blue"])
+def test_t5_sign_on_table_a(scenes: Any, steps_of: Any, colour: str) -> None:
+    check(T5.format(c=colour), scenes.t5(colour), steps_of)
+
+
+def test_t5_sign_of_the_colour_on_table_b_is_not_the_one(scenes: Any, steps_of: Any) -> None:
+    check(T5.format(c="red"), scenes.t5("red", distractor=True), steps_of)
+
+
+def test_t5_paraphrase(scenes: Any, steps_of: Any) -> None:
+    goal = "Grab the green cube on table B and put it at the remembered location of the green sign on table A"
+    check(goal, scenes.t5("green"), steps_of)
+
+
+def _t6_places(scenes: Any) -> dict[str, list[float]]:
+    return {"left bin": scenes.T6_PLACES["red bin"], "right bin": scenes.T6_PLACES["green bin"]}
+
+
+@pytest.mark.parametrize(
+    "goal",
+    [
+        T6,
+        "Sort the cubes into the bins by their original colour: red in the left bin, green in the right bin",
+        "Put the originally red cubes in the left bin and the originally green ones in the right bin.",
+    ],
+)
+def test_t6_sort_by_original_colour(scenes: Any, steps_of: Any, goal: str) -> None:
+    check(goal, scenes.t6(), steps_of, places=_t6_places(scenes))
+
+
+def test_t6_bins_by_colour_name(scenes: Any, steps_of: Any) -> None:
+    goal = "Sort the cubes into the bins by their original colour"
+    check(goal, scenes.t6(), steps_of, places=scenes.T6_PLACES)
+
+
+def test_t6_without_bins_is_a_clear_failure(scenes: Any) -> None:
+    snapshot, _ = scenes.t6()
+    with pytest.raises(PlanningError, match="no bin for the originally red"):
+        plan(T6, snapshot)
+
+
+def test_unknown_goal_names_the_llm_backends(scenes: Any) -> None:
+    snapshot, _ = scenes.t1()
+    with pytest.raises(GoalNotUnderstood, match=r"gemini.*openai"):
+        plan("Stack every cube into a tower, tallest first", snapshot)
+    with pytest.raises(GoalNotUnderstood):
+        plan("   ", snapshot)
+
+
+def test_missing_object_is_a_query_error(scenes: Any) -> None:
+    snapshot, _ = scenes.t1()
+    with pytest.raises(MemoryQueryError, match="yellow cube"):
+        plan("Put the red cube where the yellow cube was", snapshot)
+
+
+def test_too_few_markers(scenes: Any) -> None:
+    snapshot, _ = scenes.t2()
+    with pytest.raises(MemoryQueryError, match="third"):
+        plan("Put the blue cube on the third marker that appeared", snapshot)
+
+
+def _duplicate(snapshot: MemorySnapshot, of: str, **changes: Any) -> MemorySnapshot:
+    """A copy with a second track identical to the one labelled `of` but for `changes`."""
+    (orig,) = [o for o in snapshot.objects if o.label == of]
+    twin = ObjectRecord.model_validate({**orig.model_dump(), "id": "obj-twin", **changes})
+    return snapshot.model_copy(update={"objects": [*snapshot.objects, twin]})
+
+
+def test_two_vanished_green_cubes_are_ambiguous(scenes: Any) -> None:
+    snapshot, _ = scenes.t1()
+    snapshot = _duplicate(snapshot, "green cube", position=[-0.2, 0.1, 0.02])
+    with pytest.raises(AmbiguousMemory, match="green cube"):
+        plan(T1.format(a="red", b="green"), snapshot)
+
+
+def test_markers_appearing_together_are_ambiguous(scenes: Any) -> None:
+    snapshot, _ = scenes.t2()
+    first = min((o for o in snapshot.objects if o.label == "green marker"), key=lambda o: o.first_seen)
+    snapshot = _duplicate(
+        snapshot, "blue cube", id="obj-m", label="green marker", first_seen=first.first_seen
+    )
+    with pytest.raises(AmbiguousMemory, match="first"):
+        plan(T2, snapshot)
+
+
+def test_simultaneous_movers_are_ambiguous(scenes: Any) -> None:
+    snapshot, _ = scenes.t3()
+    movers = sorted((o for o in snapshot.objects if o.motion_events), key=lambda o: o.motion_events[0].start)
+    second = movers[1]
+    twin_events = [
+        e.model_copy(update={"pre_motion_position": [0.3, 0.3, 0.02]}) for e in second.motion_events
+    ]
+    snapshot = _duplicate(snapshot, second.label, label="yellow cube", motion_events=twin_events)
+    with pytest.raises(AmbiguousMemory, match="second"):
+        plan(T3, snapshot)
+
+
+def test_two_covers_claiming_the_cube_are_ambiguous(scenes: Any) -> None:
+    snapshot, _ = scenes.t4()
+    (red,) = [o for o in snapshot.objects if o.label == "red cube"]
+    other_cover = next(o for o in snapshot.objects if o.label == "grey cover" and o.id != red.contained_in)
+    snapshot = _duplicate(
+        snapshot, "red cube", contained_in=other_cover.id, inferred_position=other_cover.position
+    )
+    with pytest.raises(AmbiguousMemory, match="several covers"):
+        plan(T4, snapshot)
+
+
+def test_two_red_cubes_on_table_b_are_ambiguous(scenes: Any) -> None:
+    snapshot, _ = scenes.t5("red")
+    snapshot = _duplicate(snapshot, "red cube", position=[-0.1, 1.7, 0.02])
+    with pytest.raises(AmbiguousMemory, match="red cube"):
+        plan(T5.format(c="red"), snapshot)
+
+
+def test_navigation_only_when_tables_are_named(scenes: Any, steps_of: Any) -> None:
+    from occ4m.planner import PlannerConfig
+
+    snapshot, _ = scenes.t1()
+    goal = T1.format(a="red", b="green")
+    assert [s["skill"] for s in steps_of(plan(goal, snapshot))] == ["pick", "place"]
+    forced = steps_of(plan(goal, snapshot, config=PlannerConfig(navigate=True)))
+    assert [s["skill"] for s in forced] == ["navigate", "pick", "navigate", "place"]
+    assert forced[0]["target"] == forced[1]["target"] and forced[2]["target"] == forced[3]["target"]
