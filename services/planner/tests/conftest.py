@@ -3,13 +3,21 @@ by the real memory core (`occ4m.memory.Memory`), with the ground-truth plan each
 
 from __future__ import annotations
 
+import functools
+import json
 import math
-from collections.abc import Callable, Mapping, Sequence
+import socket
+import threading
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any
 
 import pytest
+import uvicorn
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
 
 from occ4m.memory.tracker import Memory
 from occ4m.schemas import CameraInfo, Detection, DetectionFrame, MemoryConfig, MemorySnapshot
@@ -66,6 +74,7 @@ def track(snapshot: MemorySnapshot, label: str, near: Sequence[float] | None = N
     return found[0].id
 
 
+@functools.cache
 def t1(colours: tuple[str, str] = ("red", "green")) -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     pick, gone = colours
     ep = Episode()
@@ -80,6 +89,7 @@ def t1(colours: tuple[str, str] = ("red", "green")) -> tuple[MemorySnapshot, lis
     ]
 
 
+@functools.cache
 def t2() -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     ep = Episode()
     scene = {"blue cube": [0.1, -0.15, Z], "red cube": [0.1, 0.15, Z]}
@@ -102,6 +112,7 @@ def t2() -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     ]
 
 
+@functools.cache
 def t3() -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     ep = Episode()
     scene = {"red cube": [0.1, -0.2, Z], "green cube": [0.1, 0.0, Z], "blue cube": [0.1, 0.2, Z]}
@@ -116,6 +127,7 @@ def t3() -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     ]
 
 
+@functools.cache
 def t4(turns: int = 1) -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     """Three cubes under three identical covers, then the covers rotate `turns` thirds of a circle."""
     ep = Episode()
@@ -149,6 +161,7 @@ def t4(turns: int = 1) -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     ]
 
 
+@functools.cache
 def t5(query: str = "red", distractor: bool = False) -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     other = "blue" if query != "blue" else "green"
     ep = Episode()
@@ -175,6 +188,7 @@ def t5(query: str = "red", distractor: bool = False) -> tuple[MemorySnapshot, li
 T6_PLACES = {"red bin": [0.3, -0.35, 0.0], "green bin": [0.3, 0.35, 0.0]}
 
 
+@functools.cache
 def t6() -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     ep = Episode()
     cubes = {
@@ -205,3 +219,121 @@ def steps_of() -> Callable[[Any], list[dict[str, Any]]]:
         return [s.model_dump(exclude_none=True) for s in plan.steps]
 
     return dump
+
+
+# -- a local model server speaking the real REST protocols (Gemini generateContent, OpenAI chat/completions)
+
+
+def gemini_body(text: str | None, finish: str = "STOP") -> dict[str, Any]:
+    """A Gemini API generateContent response carrying `text` (None: no candidates, the prompt was blocked)."""
+    if text is None:
+        return {"promptFeedback": {"blockReason": "SAFETY"}, "modelVersion": "gemini-2.5-flash"}
+    return {
+        "candidates": [
+            {"content": {"role": "model", "parts": [{"text": text}]}, "finishReason": finish, "index": 0}
+        ],
+        "usageMetadata": {"promptTokenCount": 10, "candidatesTokenCount": 5, "totalTokenCount": 15},
+        "modelVersion": "gemini-2.5-flash",
+    }
+
+
+def openai_body(text: str | None, finish: str = "stop", refusal: str | None = None) -> dict[str, Any]:
+    """An OpenAI chat.completion response carrying `text`."""
+    message: dict[str, Any] = {"role": "assistant", "content": text}
+    if refusal is not None:
+        message["refusal"] = refusal
+    return {
+        "id": "chatcmpl-test",
+        "object": "chat.completion",
+        "created": 0,
+        "model": "test-model",
+        "choices": [{"index": 0, "message": message, "finish_reason": finish, "logprobs": None}],
+        "usage": {"prompt_tokens": 10, "completion_tokens": 5, "total_tokens": 15},
+    }
+
+
+def error_body(status: int, message: str) -> dict[str, Any]:
+    """The error envelope both APIs use: {"error": {"code", "message", "status"/"type"}}."""
+    return {
+        "error": {"code": status, "message": message, "status": "INVALID_ARGUMENT", "type": "invalid_request"}
+    }
+
+
+@dataclass
+class Recorded:
+    method: str
+    path: str
+    headers: dict[str, str]
+    body: Any
+
+
+class ModelServer:
+    """uvicorn + FastAPI on 127.0.0.1: answers every POST with the next queued (status, JSON body) and records
+    the request. Queue answers with `answer(...)`; read `requests` afterwards."""
+
+    def __init__(self) -> None:
+        self.requests: list[Recorded] = []
+        self._answers: deque[tuple[int, Any]] = deque()
+        app = FastAPI()
+
+        @app.post("/{path:path}")
+        async def any_post(path: str, request: Request) -> JSONResponse:
+            raw = await request.body()
+            body = json.loads(raw) if raw else None
+            self.requests.append(Recorded("POST", "/" + path, dict(request.headers), body))
+            if not self._answers:
+                return JSONResponse(error_body(500, "the test queued no answer"), status_code=500)
+            status, payload = self._answers.popleft()
+            return JSONResponse(payload, status_code=status)
+
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._sock.bind(("127.0.0.1", 0))
+        self._sock.listen(64)  # connections wait in the backlog until uvicorn accepts: no start-up race
+        self.port = self._sock.getsockname()[1]
+        self._server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
+        self._thread = threading.Thread(
+            target=self._server.run, kwargs={"sockets": [self._sock]}, daemon=True
+        )
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def answer(self, body: Any, status: int = 200) -> None:
+        self._answers.append((status, body))
+
+    def reset(self) -> None:
+        self.requests.clear()
+        self._answers.clear()
+
+    def close(self) -> None:
+        self._server.should_exit = True
+        self._thread.join(timeout=10)
+        self._sock.close()
+
+
+@pytest.fixture(scope="session")
+def _model_server() -> Iterator[ModelServer]:
+    server = ModelServer()
+    yield server
+    server.close()
+
+
+@pytest.fixture
+def model_server(_model_server: ModelServer, monkeypatch: pytest.MonkeyPatch) -> ModelServer:
+    """The local model server, emptied, with every model-related environment variable cleared."""
+    for var in (
+        "GEMINI_API_KEY", "GOOGLE_API_KEY", "GOOGLE_GENAI_USE_VERTEXAI", "GOOGLE_CLOUD_PROJECT",
+        "GOOGLE_GENAI_API_VERSION", "OPENAI_API_KEY", "OPENAI_BASE_URL", "OCC4M_GEMINI_MODEL",
+        "OCC4M_GEMINI_BASE_URL", "OCC4M_OPENAI_MODEL",
+    ):  # fmt: skip
+        monkeypatch.delenv(var, raising=False)
+    _model_server.reset()
+    return _model_server
+
+
+@pytest.fixture
+def bodies() -> SimpleNamespace:
+    return SimpleNamespace(gemini=gemini_body, openai=openai_body, error=error_body)
