@@ -1,0 +1,118 @@
+"""Motion planning for the mobile Panda in ManiSkill, as ManiSkill's own motion-planning solutions do
+(`mani_skill/examples/motionplanning/panda/motionplanner.py`): an mplib planner over the Panda arm
+(`panda_v2.urdf` / `.srdf`, move group `panda_hand_tcp`), joint velocity and acceleration limits scaled by
+0.9, screw motions with an RRT-Connect fallback, top-down grasp poses built like `Panda.build_grasp_pose`,
+and the gripper driven by +1 (open) / -1 (closed).
+
+mplib plans for a fixed-base arm, so the planner's base pose is set to the arm mount (`panda_link0`) in
+the world frame before each plan: the mobile base may have moved since the last one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+OPEN = 1.0
+CLOSED = -1.0
+N_BASE = 3  # x, y, yaw: the virtual base joints come first in the robot's qpos and in the action
+N_ARM = 7
+
+
+class MotionPlanningError(RuntimeError):
+    """mplib found no path to a pose (out of reach or in collision)."""
+
+
+def top_down_grasp(center: FloatArray, yaw: float) -> FloatArray:
+    """A TCP pose [x, y, z, qw, qx, qy, qz] approaching straight down (tool z = -world z) with the fingers
+    closing along the horizontal direction at `yaw` (as `Panda.build_grasp_pose(approaching, closing,
+    center)`)."""
+    approaching = np.array([0.0, 0.0, -1.0])
+    closing = np.array([np.cos(yaw + np.pi / 2), np.sin(yaw + np.pi / 2), 0.0])
+    ortho = np.cross(closing, approaching)
+    R = np.stack([ortho, closing, approaching], axis=1)
+    return np.concatenate([np.asarray(center, dtype=np.float64), _quat_wxyz(R)])
+
+
+def _quat_wxyz(R: FloatArray) -> FloatArray:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return np.array([w, x, y, z])
+
+
+@dataclass
+class ArmPath:
+    """Arm joint positions [T, 7] at the control rate."""
+
+    position: FloatArray
+
+    def __len__(self) -> int:
+        return int(self.position.shape[0])
+
+
+class ArmPlanner:
+    """mplib over the Panda arm of the mobile Panda in a ManiSkill env (one sub-scene)."""
+
+    def __init__(self, env: Any, joint_vel_limits: float = 0.9, joint_acc_limits: float = 0.9) -> None:
+        import mplib
+
+        from occ4m.sim.robot import PANDA_DIR
+
+        self.env = env.unwrapped
+        self.robot = self.env.agent.robot
+        self.dt = float(self.env.control_timestep)
+        urdf = str(PANDA_DIR / "panda_v2.urdf")
+        self.planner = mplib.Planner(
+            urdf=urdf, srdf=urdf.replace(".urdf", ".srdf"), move_group="panda_hand_tcp"
+        )
+        self.planner.joint_vel_limits = np.asarray(self.planner.joint_vel_limits) * joint_vel_limits
+        self.planner.joint_acc_limits = np.asarray(self.planner.joint_acc_limits) * joint_acc_limits
+        self._mount = next(link for link in self.robot.get_links() if link.get_name() == "panda_link0")
+        self.calls = 0
+
+    def qpos(self) -> FloatArray:
+        """The robot's full qpos: base (3), arm (7), fingers (2)."""
+        return np.asarray(self.robot.get_qpos()[0].cpu().numpy(), dtype=np.float64)
+
+    def mount_pose(self) -> FloatArray:
+        return np.asarray(self._mount.pose.raw_pose[0].cpu().numpy(), dtype=np.float64)
+
+    def plan_to_pose(self, pose: FloatArray, screw_first: bool = True) -> ArmPath:
+        """A path from the current arm configuration to a TCP pose in the world frame."""
+        self.planner.set_base_pose(self.mount_pose())
+        q = self.qpos()[N_BASE:]
+        self.calls += 1
+        result: dict[str, Any] = {"status": "not tried"}
+        if screw_first:
+            result = self.planner.plan_screw(pose, q, time_step=self.dt, wrt_world=True)
+        if result["status"] != "Success":
+            result = self.planner.plan_qpos_to_pose(pose, q, time_step=self.dt, wrt_world=True)
+        if result["status"] != "Success":
+            raise MotionPlanningError(f"no arm path to {np.round(pose, 3).tolist()}: {result['status']}")
+        return ArmPath(np.asarray(result["position"], dtype=np.float64).reshape(-1, N_ARM))
+
+    def plan_to_qpos(self, arm_qpos: FloatArray) -> ArmPath:
+        """A collision-checked joint-space path to an arm configuration."""
+        self.planner.set_base_pose(self.mount_pose())
+        q = self.qpos()[N_BASE:]
+        self.calls += 1
+        result = self.planner.plan_qpos_to_qpos(
+            [np.asarray(arm_qpos, dtype=np.float64)], q, time_step=self.dt
+        )
+        if result["status"] != "Success":
+            return self.interpolate(arm_qpos)
+        return ArmPath(np.asarray(result["position"], dtype=np.float64).reshape(-1, N_ARM))
+
+    def interpolate(self, arm_qpos: FloatArray, speed: float = 1.0) -> ArmPath:
+        """A straight joint-space path at `speed` rad/s on the joint that moves most."""
+        q0 = self.qpos()[N_BASE : N_BASE + N_ARM]
+        q1 = np.asarray(arm_qpos, dtype=np.float64)
+        n = max(2, int(np.ceil(np.abs(q1 - q0).max() / (speed * self.dt))) + 1)
+        s = (1 - np.cos(np.linspace(0, np.pi, n)[1:])) / 2
+        return ArmPath(q0 + (q1 - q0) * s[:, None])
