@@ -23,7 +23,7 @@ import contextlib
 import os
 import threading
 from collections import deque
-from collections.abc import AsyncIterator, Iterable, Mapping
+from collections.abc import AsyncIterator, Callable, Iterable, Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -97,6 +97,7 @@ class ViewerHub:
         self._subscribers: list[tuple[asyncio.AbstractEventLoop, asyncio.Queue[bytes]]] = []
         self.rejected: dict[str, int] = {"snapshot": 0, "camera": 0, "cue": 0, "plan": 0}
         self.last_error: str | None = None
+        self._changed = threading.Condition()
 
     # -- publishing (any thread) ---------------------------------------------------------------------------
 
@@ -267,8 +268,17 @@ class ViewerHub:
         with self._lock:
             self.rejected[what] += 1
             self.last_error = f"{what}: {exc}"
+        with self._changed:
+            self._changed.notify_all()
+
+    def wait_until(self, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
+        """Block until `predicate()` holds, re-checking after every published change; False on timeout."""
+        with self._changed:
+            return self._changed.wait_for(predicate, timeout)
 
     def _broadcast(self, kind: bytes, data: bytes) -> None:
+        with self._changed:
+            self._changed.notify_all()
         message = _sse(kind, data)
         with self._lock:
             subscribers = list(self._subscribers)
@@ -413,6 +423,7 @@ def attach_store(hub: ViewerHub, store: Any) -> None:
     store.on_update.append(on_update)
     store.on_reset.append(on_reset)
     hub.reset(store.snapshot_json())
+    hub.publish_events(store.events_since(0)[-VIEWER_EVENTS:])
 
 
 def install_viewer(app: FastAPI, library: ReplayLibrary | None = None) -> ViewerHub:
@@ -428,6 +439,15 @@ def install_viewer(app: FastAPI, library: ReplayLibrary | None = None) -> Viewer
     app.state.viewer_hub = hub
     app.include_router(viewer_router(hub, library))
     return hub
+
+
+def viewer_hook(library: ReplayLibrary | None = None) -> Callable[[FastAPI], None]:
+    """`install_viewer` as a `create_app(store, on_startup=[viewer_hook(library)])` hook."""
+
+    def hook(app: FastAPI) -> None:
+        install_viewer(app, library)
+
+    return hook
 
 
 def create_viewer_app(hub: ViewerHub | None = None, library: ReplayLibrary | None = None) -> FastAPI:
@@ -467,5 +487,6 @@ __all__ = [
     "encode_png",
     "install_viewer",
     "subscribe_zenoh",
+    "viewer_hook",
     "viewer_router",
 ]
