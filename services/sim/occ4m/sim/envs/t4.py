@@ -22,7 +22,20 @@ from occ4m.sim.layout import CUBE_HALF, HOME_BASE, in_view
 
 OTHER = ["green", "blue", "yellow", "magenta", "cyan", "orange"]
 GOAL = "Pick up the cover that is hiding the red cube."
-SWAP_FRAMES = 5
+SWAP_STEP_M = 0.06  # most a cover moves between two frames of a swap: half the memory's 12 cm gate
+MIN_SWAP_FRAMES = 5
+COVER_SPREAD = (0.15, 0.22)  # least and most distance between two covers' places
+
+
+def swap_frames(radius: float) -> int:
+    """Frames of a half-turn swap of radius ``radius`` such that no cover moves more than SWAP_STEP_M
+    between frames (the shuffle is watched, so it must be followable)."""
+    n = MIN_SWAP_FRAMES
+    while True:
+        ang = np.pi * (1 - np.cos(np.linspace(0, np.pi, n + 1))) / 2
+        if 2 * radius * np.sin(np.diff(ang).max() / 2) <= SWAP_STEP_M:
+            return n
+        n += 1
 
 
 def _rot(v: np.ndarray, a: float) -> np.ndarray:
@@ -36,10 +49,11 @@ class T4Env(BaseTaskEnv):
     **Task Description:**
     Relational persistence. Three cubes (one red) stand on the table; three identical grey covers are
     lowered over them, then two pairs of covers swap places (each swap a half-turn about the pair's
-    midpoint, the cubes staying under their covers). Goal: pick up the cover that hides the red cube.
+    midpoint, the cubes staying under their covers, slow enough that no cover moves more than 6 cm between
+    frames). Goal: pick up the cover that hides the red cube.
 
     **Randomizations:**
-    - the colours of the two other cubes, the positions of the cubes
+    - the colours of the two other cubes, the positions of the cubes (15-22 cm apart)
     - the two swapped pairs (always distinct, so every cover ends on another cover's place) and the turning
       direction of each swap
 
@@ -58,10 +72,13 @@ class T4Env(BaseTaskEnv):
         order = [int(i) for i in rng.permutation(3)]  # cube cubes[k] goes under cover order[k]
         covers = [f"cover_{i}" for i in range(3)]
         names = cubes + covers
-        for _ in range(200):
-            xy = sample_positions(rng, 3, (-0.14, 0.1), (-0.2, 0.2), 0.15)
-            if in_view(HOME_BASE, np.c_[xy, np.zeros(3)], margin=30):
+        for _ in range(1000):
+            xy = sample_positions(rng, 3, (-0.14, 0.1), (-0.2, 0.2), COVER_SPREAD[0])
+            spread = max(np.linalg.norm(xy[i] - xy[j]) for i, j in ((0, 1), (0, 2), (1, 2)))
+            if spread <= COVER_SPREAD[1] and in_view(HOME_BASE, np.c_[xy, np.zeros(3)], margin=30):
                 break
+        else:
+            raise RuntimeError("T4: could not place the covers")
         tl = Timeline(names)
         for k, n in enumerate(cubes):
             tl.put(n, np.r_[xy[k], CUBE_HALF])
@@ -93,7 +110,8 @@ class T4Env(BaseTaskEnv):
             mid, half = (pa + pb) / 2, (pa - pb) / 2
             sense = float(rng.choice([-1.0, 1.0]))
             tl.event("swap", objects=[a, b])
-            for ang in lerp(np.zeros(1), np.array([np.pi]), SWAP_FRAMES):
+            n_swap = swap_frames(float(np.linalg.norm(half)))
+            for ang in lerp(np.zeros(1), np.array([np.pi]), n_swap):
                 qa, qb = mid + _rot(half, sense * ang[0]), mid - _rot(half, sense * ang[0])
                 for c, q in ((a, qa), (b, qb)):
                     tl.put(c, np.r_[q, ch])
