@@ -1,0 +1,120 @@
+"""``occ4m eval``: replay recordings to methods, score them, write results and figures (DESIGN.md).
+
+    occ4m eval --tasks T1,T1b,T1c,T2,T3,T4,T5,T6 --seeds 0-49 --out DIR [--planner rules]
+               [--oracle memory|plan|actions] [--methods occ4m,oracle-memory,...|all] [--e2e]
+               [--recordings DIR] [--jobs N]
+
+Without ``--oracle`` or ``--methods`` the method is OCC4M; ``--oracle`` names one diagnostic instead;
+``--methods`` any list (``all``: every method, FrameSamp only where a VLM backend is configured). Episodes
+missing from the recordings folder are recorded first. Writes ``DIR/results.json``, ``DIR/results.md``,
+``DIR/figures/`` and one result file per method and episode under ``DIR/episodes/`` (a rerun resumes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from occ4m.eval.harness import EvalConfig, Results
+from occ4m.eval.methods import METHODS, ORACLES, RunConfig
+
+
+def parse_methods(methods: str | None, oracle: str | None) -> list[str]:
+    if methods is None:
+        return [ORACLES[oracle]] if oracle else ["occ4m"]
+    if methods.strip() == "all":
+        return list(METHODS)
+    out = [m.strip() for m in methods.split(",") if m.strip()]
+    bad = [m for m in out if m not in METHODS]
+    if bad:
+        raise SystemExit(f"occ4m eval: unknown method(s) {bad}; choose from {METHODS} or 'all'")
+    if oracle and ORACLES[oracle] not in out:
+        out.append(ORACLES[oracle])
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="occ4m eval", description="replay recordings to a method and score it")
+    ap.add_argument("--tasks", default="all", help="T1,T1b,T1c,T2,T3,T4,T5,T6 or all")
+    ap.add_argument("--seeds", default="0-49", help="e.g. 0-49 or 0,3,7")
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--planner", default="rules", help="planner backend: rules (default), gemini, openai")
+    ap.add_argument("--oracle", choices=sorted(ORACLES), help="evaluate this diagnostic instead of OCC4M")
+    ap.add_argument("--methods", help=f"comma list of {', '.join(METHODS)}, or all")
+    ap.add_argument("--e2e", action="store_true", help="also execute each plan from the recorded end state")
+    ap.add_argument("--recordings", type=Path, help="recordings folder (default: a cache keyed by the sim)")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes")
+    ap.add_argument("--detector", default="offline", help="perception detector: offline (default) or sam3")
+    ap.add_argument("--framesamp-backend", help="VLM backend of the FrameSamp baseline (gemini, openai)")
+    ap.add_argument("--framesamp-k", type=int, default=32, help="FrameSamp frame budget K")
+    ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from occ4m.eval.harness import default_recordings, evaluate
+    from occ4m.eval.report import bar_chart, build_results, write_reports
+    from occ4m.sim.record import parse_seeds, parse_tasks
+
+    tasks = parse_tasks(args.tasks)
+    seeds = parse_seeds(args.seeds)
+    if not seeds:
+        raise SystemExit("occ4m eval: --seeds names no seed")
+    methods = parse_methods(args.methods, args.oracle)
+    cfg = EvalConfig(
+        tasks=tasks,
+        seeds=seeds,
+        methods=methods,
+        out=args.out,
+        recordings=args.recordings or default_recordings(),
+        run=RunConfig(
+            planner=args.planner,
+            detector=args.detector,
+            framesamp_backend=args.framesamp_backend,
+            framesamp_k=args.framesamp_k,
+        ),
+        e2e=args.e2e,
+        jobs=max(1, min(args.jobs, os.cpu_count() or 1)),
+        progress=not args.no_progress,
+    )
+    results = evaluate(cfg)
+    primary = cfg.methods[0] if cfg.methods else "occ4m"
+    config = cfg.describe()
+    if args.e2e:
+        from occ4m.eval.e2e import executor_available
+
+        config["e2e_note"] = executor_available() or "executed"
+    summary = build_results(results, config, primary)
+    js, md = write_reports(summary, tasks, args.out)
+    print(md.read_text())
+    print(f"results: {js}\n         {md}")
+    if not args.no_figures:
+        figs = [bar_chart(summary, tasks, args.out / "figures" / "success_by_condition.png")]
+        figs += write_qualitative(cfg, results, tasks)
+        for f in figs:
+            print(f"figure:  {f}")
+    return 0
+
+
+def write_qualitative(cfg: EvalConfig, results: Results, tasks: list[str]) -> list[Path]:
+    """One strip per task: its first evaluated seed (T1c first, as in the paper's figure)."""
+    from occ4m.eval.report import qualitative_figure
+    from occ4m.sim.recording import episode_dir, load_episode
+
+    out = []
+    for task in sorted(tasks, key=lambda t: t != "T1c"):
+        seed = cfg.seeds[0]
+        recs = {m: results.get(m, {}).get(task, {}).get(seed) for m in results}
+        if not any(recs.values()):
+            continue
+        try:
+            episode = load_episode(episode_dir(cfg.recordings, task, seed))
+        except OSError as exc:
+            print(f"occ4m eval: no figure for {task}_{seed}: {exc}", file=sys.stderr)
+            continue
+        out.append(qualitative_figure(episode, recs, cfg.out / "figures" / f"qualitative_{task}_{seed}.png"))
+    return out

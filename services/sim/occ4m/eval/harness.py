@@ -1,0 +1,210 @@
+"""Record-replay evaluation: every method sees the same recording of each episode (paper Section 3.1).
+
+``evaluate(tasks, seeds, methods, out)`` makes sure each episode is recorded (``occ4m.sim.record.
+record_many`` into the recordings folder), replays it to every method, scores the memory decision
+(``occ4m.eval.metrics``) and, with ``e2e``, executes the plan from the episode's recorded end state
+(``occ4m.eval.e2e``). One result file per method and episode, ``out/episodes/<method>/<task>_<seed>.json``,
+is written as soon as it is known, so an interrupted run resumes where it stopped; a file made under
+another configuration is recomputed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from occ4m.eval.methods import RUNNERS, MethodOutput, RunConfig, framesamp_available
+from occ4m.eval.metrics import Decision, MemoryScore, MetricConfig, memory_success
+from occ4m.sim.recording import episode_dir, load_episode
+
+#: ``{method: {task: {seed: result record}}}``
+Results = dict[str, dict[str, dict[int, dict[str, Any]]]]
+
+
+def sim_source_hash() -> str:
+    """Hash of the sim's source: recordings made by other sim code are not reused."""
+    import occ4m.sim
+
+    root = Path(next(iter(occ4m.sim.__path__)))
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def default_recordings() -> Path:
+    """``$OCC4M_CACHE/recordings/<sim hash>`` (``OCC4M_CACHE`` defaults to ``./.cache``)."""
+    base = Path(os.environ.get("OCC4M_CACHE", ".cache"))
+    return base / "recordings" / sim_source_hash()
+
+
+@dataclass
+class EvalConfig:
+    tasks: list[str]
+    seeds: list[int]
+    methods: list[str]
+    out: Path
+    recordings: Path
+    run: RunConfig = field(default_factory=RunConfig)
+    metric: MetricConfig = field(default_factory=MetricConfig)
+    e2e: bool = False
+    jobs: int = 1
+    progress: bool = True
+
+    def method_key(self, method: str) -> dict[str, Any]:
+        """What a method's result depends on (a stored result under another key is recomputed)."""
+        key: dict[str, Any] = {"method": method, "threshold_m": self.metric.threshold_m, "e2e": self.e2e}
+        if method in ("occ4m", "oracle-actions"):
+            key |= {"planner": self.run.planner, "detector": self.run.detector}
+        elif method == "oracle-memory":
+            key |= {"planner": self.run.planner}
+        elif method == "framesamp":
+            key |= {"backend": self.run.framesamp_backend, "k": self.run.framesamp_k}
+        return key
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "tasks": self.tasks,
+            "seeds": self.seeds,
+            "methods": self.methods,
+            "recordings": str(self.recordings),
+            "run": asdict(self.run),
+            "memory_threshold_m": self.metric.threshold_m,
+            "e2e": self.e2e,
+        }
+
+
+def result_path(out: Path, method: str, task: str, seed: int) -> Path:
+    return out / "episodes" / method / f"{task}_{seed}.json"
+
+
+def load_result(out: Path, method: str, task: str, seed: int) -> dict[str, Any] | None:
+    path = result_path(out, method, task, seed)
+    if not path.exists():
+        return None
+    try:
+        data: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return data
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)  # atomic: an interrupted write never leaves a half file
+
+
+def _todo(cfg: EvalConfig, task: str, seed: int) -> list[str]:
+    out = []
+    for m in cfg.methods:
+        r = load_result(cfg.out, m, task, seed)
+        if (
+            r is None
+            or r.get("key") != cfg.method_key(m)
+            or (cfg.e2e and r.get("e2e") is None and _can_e2e())
+        ):
+            out.append(m)
+    return out
+
+
+def _can_e2e() -> bool:
+    from occ4m.eval.e2e import executor_available
+
+    return executor_available() is None
+
+
+def evaluate_episode(cfg: EvalConfig, task: str, seed: int, methods: Sequence[str]) -> list[dict[str, Any]]:
+    """Replay one recording to each of ``methods``; write and return their result records."""
+    episode = load_episode(episode_dir(cfg.recordings, task, seed))
+    cache: dict[Any, MethodOutput] = {}
+    records = []
+    for m in methods:
+        runner = RUNNERS[m]
+        if runner not in cache:
+            try:
+                cache[runner] = runner(episode, cfg.run)
+            except Exception as exc:  # a crash in one method is that episode's failure, not the run's
+                cache[runner] = MethodOutput(Decision(error=f"{type(exc).__name__}: {exc}"))
+        output = cache[runner]
+        score: MemoryScore = memory_success(episode.meta, output.decision, cfg.metric)
+        e2e: dict[str, Any] | None = None
+        if cfg.e2e:
+            from occ4m.eval.e2e import run_e2e
+
+            e2e = run_e2e(episode, m, output)
+        record = {
+            "task": task,
+            "seed": seed,
+            "method": m,
+            "key": cfg.method_key(m),
+            "memory": score.to_json(),
+            "e2e": e2e,
+            "decision": output.decision.to_json(),
+            "plan": None if output.plan is None else output.plan.model_dump(mode="json", exclude_none=True),
+        }
+        _write_json(result_path(cfg.out, m, task, seed), record)
+        records.append(record)
+    return records
+
+
+def _job(args: tuple[EvalConfig, str, int, list[str]]) -> tuple[str, int, list[dict[str, Any]]]:
+    cfg, task, seed, methods = args
+    return task, seed, evaluate_episode(cfg, task, seed, methods)
+
+
+def evaluate(cfg: EvalConfig) -> Results:
+    """Run every (method, task, seed) not already in ``cfg.out``; return all results as
+    ``{method: {task: {seed: record}}}``."""
+    from occ4m.sim.record import record_many
+
+    methods = list(cfg.methods)
+    if "framesamp" in methods and (why := framesamp_available(cfg.run)) is not None:
+        print(f"occ4m eval: skipping FrameSamp: {why}", file=sys.stderr)
+        methods.remove("framesamp")
+    cfg.methods = methods
+    cfg.recordings.mkdir(parents=True, exist_ok=True)
+    record_many(cfg.tasks, cfg.seeds, cfg.recordings, jobs=cfg.jobs, progress=cfg.progress)
+    jobs = [(cfg, t, s, todo) for t in cfg.tasks for s in cfg.seeds if (todo := _todo(cfg, t, s))]
+    bar: Any = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc="eval", unit="ep", file=sys.stderr)
+
+    def results() -> Iterator[tuple[str, int, list[dict[str, Any]]]]:
+        if cfg.jobs <= 1 or len(jobs) <= 1:
+            for job in jobs:
+                yield _job(job)
+        else:
+            import multiprocessing as mp
+
+            with mp.get_context("spawn").Pool(cfg.jobs) as pool:
+                yield from pool.imap_unordered(_job, jobs)
+
+    for task, seed, _ in results():
+        if bar is not None:
+            bar.set_postfix_str(f"{task}_{seed}")
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return collect(cfg)
+
+
+def collect(cfg: EvalConfig) -> Results:
+    out: Results = {}
+    for m in cfg.methods:
+        for t in cfg.tasks:
+            for s in cfg.seeds:
+                r = load_result(cfg.out, m, t, s)
+                if r is not None and r.get("key") == cfg.method_key(m):
+                    out.setdefault(m, {}).setdefault(t, {})[s] = r
+    return out

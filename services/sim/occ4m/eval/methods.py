@@ -1,0 +1,202 @@
+"""The methods and diagnostics the harness replays each recording to (paper Section 3.1).
+
+- ``occ4m``: perception -> memory -> planner, over the recorded shoulder frames;
+- ``oracle-memory``: the memory fed from simulator state (``occ4m.sim.oracle.oracle_frames``), same planner;
+- ``oracle-plan`` (oracle memory+plan): the task's ground-truth plan;
+- ``oracle-actions``: OCC4M's memory decision, executed from privileged state (only its end-to-end result
+  differs from ``occ4m``);
+- ``framesamp``: the raw-history VLM baseline (``occ4m.planner.framesamp``), when a VLM backend is set.
+
+Every method turns one :class:`~occ4m.sim.recording.Episode` into a :class:`MethodOutput`: the memory
+decision, the plan behind it and the final memory snapshot (for execution and figures).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from occ4m.eval.metrics import Decision, PredictedTransfer
+from occ4m.schemas import MemoryConfig, MemorySnapshot, Plan, PlanStep, Target
+from occ4m.sim.recording import Episode, EpisodeMeta
+
+METHODS = ["occ4m", "oracle-actions", "oracle-memory", "oracle-plan", "framesamp"]
+#: ``--oracle`` word -> method
+ORACLES = {"memory": "oracle-memory", "plan": "oracle-plan", "actions": "oracle-actions"}
+#: How the paper's tables name each method
+PAPER_NAMES = {
+    "occ4m": "OCC4M",
+    "oracle-actions": "OCC4M + oracle actions",
+    "oracle-memory": "OCC4M + oracle memory",
+    "oracle-plan": "OCC4M + oracle memory+plan",
+    "framesamp": "FrameSamp",
+}
+
+
+@dataclass
+class MethodOutput:
+    decision: Decision
+    plan: Plan | None = None
+    snapshot: MemorySnapshot | None = None
+
+
+@dataclass
+class RunConfig:
+    """What a method needs besides the episode."""
+
+    planner: str = "rules"
+    detector: str = "offline"
+    framesamp_backend: str | None = None
+    framesamp_k: int = 32
+
+
+def episode_places(meta: EpisodeMeta) -> dict[str, list[float]]:
+    """Fixed task geometry by name, as the planner reads it: bins ("left bin") and tables ("table A")."""
+    places: dict[str, list[float]] = {}
+    for f in meta.fixtures:
+        name = str(f["name"])
+        if name.startswith("bin_"):
+            name = f"{name.removeprefix('bin_')} bin"
+        places[name] = [float(v) for v in f["position"]]
+    for name, pos in ((meta.model_extra or {}).get("tables") or {}).items():
+        places[f"table {str(name).rsplit('_', 1)[-1].upper()}"] = [float(v) for v in pos]
+    return places
+
+
+def decision_from_plan(plan: Plan, snapshot: MemorySnapshot) -> Decision:
+    """The memory decision a plan commits to: each pick opens a transfer at its target's current location
+    (a live track: its position or, hidden beneath a cover, the cover's), the next place/drop closes it."""
+    from occ4m.executor.binding import BindingError, resolve
+
+    labels = {o.id: o.label for o in snapshot.objects}
+    transfers: list[PredictedTransfer] = []
+    for step in plan.steps:
+        if step.target is None or step.skill in ("navigate", "reset"):
+            continue
+        try:
+            point = [float(v) for v in resolve(step.target, snapshot)]
+        except BindingError as exc:
+            return Decision(transfers, error=str(exc))
+        if step.skill == "pick":
+            tid = step.target.track_id
+            transfers.append(PredictedTransfer(pick=point, pick_label=labels.get(tid or ""), pick_track=tid))
+        elif step.skill in ("place", "drop"):
+            if not transfers or transfers[-1].place is not None:
+                transfers.append(PredictedTransfer(pick=None))
+            transfers[-1].place = point
+    return Decision(transfers)
+
+
+def ground_truth_plan(meta: EpisodeMeta) -> Plan:
+    """The task-specific ground-truth plan: pick each required object at its true place, place it at the
+    true target (fixed points: the oracle needs no memory)."""
+    steps: list[PlanStep] = []
+    for tr in meta.ground_truth["transfers"]:
+        steps.append(PlanStep(skill="pick", target=Target(point=tr["pick"]["position"])))
+        if tr.get("place") is not None:
+            steps.append(PlanStep(skill="place", target=Target(point=tr["place"]["position"])))
+    return Plan(steps=steps, goal=meta.goal, backend="ground-truth")
+
+
+def ground_truth_decision(meta: EpisodeMeta) -> Decision:
+    return Decision(
+        [
+            PredictedTransfer(
+                pick=tr["pick"]["position"],
+                pick_label=tr["pick"]["label"],
+                place=None if tr.get("place") is None else tr["place"]["position"],
+            )
+            for tr in meta.ground_truth["transfers"]
+        ]
+    )
+
+
+def memory_config(meta: EpisodeMeta) -> MemoryConfig:
+    return MemoryConfig(labels=list(meta.vocabulary))
+
+
+def _plan_over(snapshot: MemorySnapshot, meta: EpisodeMeta, cfg: RunConfig) -> MethodOutput:
+    from occ4m.planner import PlanningError, plan
+
+    try:
+        p = plan(meta.goal, snapshot, cfg.planner, places=episode_places(meta))
+    except PlanningError as exc:
+        return MethodOutput(Decision(error=f"{type(exc).__name__}: {exc}"), None, snapshot)
+    return MethodOutput(decision_from_plan(p, snapshot), p, snapshot)
+
+
+def perceived_snapshot(episode: Episode, cfg: RunConfig) -> MemorySnapshot:
+    """Perception over every recorded shoulder frame, folded into a fresh memory."""
+    from occ4m.memory.tracker import Memory
+    from occ4m.perception import Perception, PerceptionConfig
+    from occ4m.sim.oracle import camera_info
+
+    meta = episode.meta
+    perception = Perception(
+        PerceptionConfig.model_validate({"detector": cfg.detector}),
+        vocabulary=meta.vocabulary,
+        object_heights={o.label: o.height_m for o in meta.objects},
+    )
+    memory = Memory(memory_config(meta))
+    rgb = episode.frames["shoulder_rgb"]
+    for i in range(episode.num_frames):
+        frame = perception.perceive_frame(rgb[i], camera_info(episode, i), meta.t[i], i)
+        memory.update(frame)
+    return memory.snapshot()
+
+
+def oracle_snapshot(episode: Episode) -> MemorySnapshot:
+    from occ4m.memory.tracker import Memory
+    from occ4m.sim.oracle import oracle_frames
+
+    memory = Memory(memory_config(episode.meta))
+    for frame in oracle_frames(episode):
+        memory.update(frame)
+    return memory.snapshot()
+
+
+def run_occ4m(episode: Episode, cfg: RunConfig) -> MethodOutput:
+    return _plan_over(perceived_snapshot(episode, cfg), episode.meta, cfg)
+
+
+def run_oracle_memory(episode: Episode, cfg: RunConfig) -> MethodOutput:
+    return _plan_over(oracle_snapshot(episode), episode.meta, cfg)
+
+
+def run_oracle_plan(episode: Episode, cfg: RunConfig) -> MethodOutput:
+    return MethodOutput(ground_truth_decision(episode.meta), ground_truth_plan(episode.meta), None)
+
+
+def framesamp_available(cfg: RunConfig) -> str | None:
+    """None when FrameSamp can run, else why not."""
+    if cfg.framesamp_backend is None:
+        return "no VLM backend configured (--framesamp-backend gemini|openai)"
+    try:
+        import occ4m.planner.framesamp  # noqa: F401
+    except ImportError:
+        return "occ4m.planner.framesamp is not installed"
+    return None
+
+
+def run_framesamp(episode: Episode, cfg: RunConfig) -> MethodOutput:
+    import occ4m.planner.framesamp as fs
+
+    entry: Any = getattr(fs, "predict_episode", None) or getattr(fs, "run_episode", None)
+    if entry is None:
+        return MethodOutput(Decision(error="occ4m.planner.framesamp has no episode entry point"))
+    try:
+        out = entry(episode, backend=cfg.framesamp_backend, k=cfg.framesamp_k)
+    except Exception as exc:  # a malformed or empty VLM answer counts as a memory failure (Appendix C)
+        return MethodOutput(Decision(error=f"{type(exc).__name__}: {exc}"))
+    transfers = [PredictedTransfer.from_json(t if isinstance(t, dict) else vars(t)) for t in out]
+    return MethodOutput(Decision(transfers))
+
+
+RUNNERS: dict[str, Callable[[Episode, RunConfig], MethodOutput]] = {
+    "occ4m": run_occ4m,
+    "oracle-actions": run_occ4m,
+    "oracle-memory": run_oracle_memory,
+    "oracle-plan": run_oracle_plan,
+    "framesamp": run_framesamp,
+}
