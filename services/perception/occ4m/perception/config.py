@@ -111,6 +111,13 @@ class PerceptionConfig(BaseModel):
     offline: OfflineDetectorConfig = Field(default_factory=OfflineDetectorConfig)
     sam3: Sam3Config = Field(default_factory=Sam3Config)
 
+    use_top_faces: bool = Field(
+        True,
+        description="when the detector reports an instance's top face, cut its centre's ray with the plane "
+        "of the object's top (twice the centre height above the support) instead of the mask centroid's ray "
+        "with the centre plane: unbiased by the sides the view shows or that another object hides",
+    )
+
     def plane_height(self, label: str, object_height: float | None = None) -> float:
         """World z of the plane a `label` pixel's ray is intersected with."""
         if label in self.heights:
@@ -118,6 +125,10 @@ class PerceptionConfig(BaseModel):
         if object_height is not None:
             return self.support_z + self.height_fraction * object_height
         return self.support_z + self.default_height
+
+    def top_height(self, label: str, object_height: float | None = None) -> float:
+        """World z of a resting `label` object's top face: its centre plane mirrored above the support."""
+        return self.support_z + 2.0 * (self.plane_height(label, object_height) - self.support_z)
 
 
 def _explain(exc: ValidationError) -> str:

@@ -33,8 +33,12 @@ class Instance:
     label: str
     score: float
     box: tuple[float, float, float, float]  # x0, y0, x1, y1 in pixels, inclusive-exclusive
-    pixel: tuple[float, float]  # [u, v]: where the instance's world point is back-projected from
+    pixel: tuple[float, float]  # [u, v]: the instance's centre in the image (its mask's centroid)
     mask: BoolMask | None = field(default=None, repr=False, compare=False)
+    #: [u, v] of the centre of the instance's upward-facing surface, when the detector can tell it apart
+    #: (the offline detector can: flat shading); unlike the mask centroid it is not pulled by occlusion
+    #: of the sides or by how much of the sides the view shows
+    top: tuple[float, float] | None = None
 
     @property
     def area(self) -> int:

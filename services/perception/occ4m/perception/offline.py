@@ -2,10 +2,16 @@
 
 It answers the same noun phrases as SAM 3 ("red cube", "grey cover") for the simulated scenes: the
 colour word picks an HSV range, connected components of that range are instances, and size and shape
-filters (area, solidity, aspect) drop what is not an object. Touching same-colour instances are split
-at the saddle of their distance transform. Grey is a narrow band of low saturation and middle value, so
-the light links and the dark hand of the robot fall outside it, and components touching the image border
-(where the arm enters the view) are not trusted for grey.
+filters (area, solidity, aspect) drop what is not an object. Same-colour instances seen one behind the
+other are split at their top faces (flat shading gives every top the same, brightest tone), touching
+blobs otherwise at the saddle of their distance transform. Each instance reports its mask centroid and,
+when it has one, its top face's centre (`Instance.top`), which back-projects without the bias of the
+visible sides. Grey is a narrow band of low saturation and middle value, so the light links and the dark
+hand of the robot fall outside it, and components touching the image border (where the arm enters the
+view) are not trusted.
+
+Known limit: two same-colour solids touching side by side at the same depth (grey covers passing each
+other during a swap) give one top region and are found as one instance, or not at all.
 
 Speed: HSV conversion happens once per image and is shared by every phrase of `detect_all`.
 """
@@ -13,7 +19,7 @@ Speed: HSV conversion happens once per image and is shared by every phrase of `d
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -136,8 +142,8 @@ def _split(component: NDArray[np.uint8], min_area: float) -> list[NDArray[np.uin
     peak = float(dist.max())
     if peak < 2.0:
         return []
-    _, cores = cv2.threshold(dist, 0.6 * peak, 255, cv2.THRESH_BINARY)
-    n, markers = cv2.connectedComponents(cores.astype(np.uint8))
+    cores = (dist >= 0.6 * peak).astype(np.uint8)
+    n, markers = cv2.connectedComponents(cores)
     if n <= 2:  # background + one core: a single instance
         return []
     markers = markers.astype(np.int32) + 1
@@ -150,6 +156,72 @@ def _split(component: NDArray[np.uint8], min_area: float) -> list[NDArray[np.uin
         if np.count_nonzero(part) >= min_area:
             parts.append(part)
     return parts if len(parts) >= 2 else []
+
+
+def _top_tone(values: NDArray[np.uint8]) -> int | None:
+    """The brightest tone held by at least 5 % of an instance's pixels: its top face under flat shading."""
+    hist = np.bincount(values, minlength=256)
+    strong = np.nonzero(hist >= max(3, 0.05 * values.size))[0]
+    return int(strong.max()) if strong.size else None
+
+
+def _top_centre(part: NDArray[np.uint8], v: NDArray[np.uint8]) -> tuple[float, float] | None:
+    """Centroid (u, v) of an instance's top face (its brightest tone, holes filled), in the part's
+    coordinates; None when the top is too small a share of the instance to be trusted."""
+    inside = part > 0
+    tone = _top_tone(v[inside])
+    if tone is None:
+        return None
+    top = (inside & (np.abs(v.astype(np.int16) - tone) <= 4)).astype(np.uint8)
+    contours, _ = cv2.findContours(top, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return None
+    contour = max(contours, key=cv2.contourArea)
+    filled = np.zeros_like(top)
+    cv2.drawContours(filled, [contour], -1, (1,), thickness=cv2.FILLED)  # the largest piece, holes filled
+    if np.count_nonzero(filled) < max(6, 0.15 * np.count_nonzero(inside)):
+        return None
+    ys, xs = np.nonzero(filled)
+    return float(xs.mean()), float(ys.mean())
+
+
+def _split_tops(
+    component: NDArray[np.uint8], v: NDArray[np.uint8], min_area: float
+) -> list[NDArray[np.uint8]]:
+    """Split a blob of same-colour solids seen one behind the other at their top faces.
+
+    Flat shading gives every resting solid's top face the same brightness, the brightest tone of the blob;
+    two or more separate top-tone regions are two or more objects. Every other pixel (side faces) belongs
+    to the nearest top face above it in its image column (the camera looks down, so a side face hangs
+    below its own top), or to the nearest top face when none is above. Returns [] for a single object."""
+    inside = component > 0
+    values = v[inside]
+    tone = _top_tone(values)
+    if tone is None:
+        return []
+    top = (inside & (np.abs(v.astype(np.int16) - tone) <= 4)).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(top, connectivity=4)
+    smallest = max(0.25 * min_area, 0.05 * values.size)
+    keep = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= smallest]
+    if len(keep) < 2:
+        return []
+    seeds = np.zeros(labels.shape, dtype=np.int32)
+    for j, k in enumerate(keep, start=1):
+        seeds[labels == k] = j
+    # forward fill each column downward with the last seed label seen above
+    rows = np.arange(seeds.shape[0])[:, None]
+    last = np.maximum.accumulate(np.where(seeds > 0, rows, -1), axis=0)
+    above = np.where(last >= 0, seeds[np.clip(last, 0, None), np.arange(seeds.shape[1])[None, :]], 0)
+    # pixels with no seed above: the nearest seed
+    _, nearest = cv2.distanceTransformWithLabels(
+        (seeds == 0).astype(np.uint8), cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    seed_of_pixel = np.zeros(int(nearest.max()) + 1, dtype=np.int32)
+    ys, xs = np.nonzero(seeds)
+    seed_of_pixel[nearest[ys, xs]] = seeds[ys, xs]
+    owner = np.where(above > 0, above, seed_of_pixel[nearest])
+    parts = [((owner == j) & inside).astype(np.uint8) for j in range(1, len(keep) + 1)]
+    return [p for p in parts if np.count_nonzero(p) >= min_area]
 
 
 class OfflineDetector:
@@ -194,7 +266,11 @@ class OfflineDetector:
                 continue
             component = (labels[y : y + h, x : x + w] == i).astype(np.uint8)
             ok, solidity = _shape_ok(component, cfg)
-            parts = [component] if ok and area <= max_area else []
+            parts = []
+            if cfg.split_instances and phrase.noun not in FLAT_NOUNS:
+                parts = _split_tops(component, img.v[y : y + h, x : x + w], min_area)
+            if not parts and ok and area <= max_area:
+                parts = [component]
             if not parts and cfg.split_instances:
                 parts = [p for p in _split(component, min_area) if _shape_ok(p, cfg)[0]]
             for part in parts:
@@ -207,6 +283,9 @@ class OfflineDetector:
                 score = solidity if part is component else _shape_ok(part, cfg)[1]
                 inst = instance_from_mask(phrase.text, full, score)
                 if inst is not None:
+                    top = _top_centre(part, img.v[y : y + h, x : x + w])
+                    if top is not None:
+                        inst = replace(inst, top=(top[0] + x, top[1] + y))
                     out.append(inst)
         return suppress(out, 0.5)
 

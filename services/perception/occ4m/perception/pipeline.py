@@ -12,7 +12,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from occ4m.geometry import Calibration
+from occ4m.geometry import Calibration, back_project_to_plane
 from occ4m.perception.config import PerceptionConfig
 from occ4m.perception.detector import Detector, ImageError, Instance, RGBImage, as_rgb, suppress
 from occ4m.perception.world import as_depth, depth_point, plane_point
@@ -63,12 +63,31 @@ class Perception:
                 raise ValueError(f"detector {type(self.detector).__name__} cannot read phrases {unknown}")
         heights = dict(object_heights or {})
         self.plane_z = {p: self.config.plane_height(p, heights.get(p)) for p in self.vocabulary}
+        self.top_z = {p: self.config.top_height(p, heights.get(p)) for p in self.vocabulary}
 
     def instances(self, rgb: RGBImage) -> list[Instance]:
         """Every instance of every phrase, one per object (cross-class suppression), best first."""
         answers = self.detector.detect_all(rgb, self.vocabulary)
         found = [i for insts in answers.values() for i in insts if i.score >= self.config.min_score]
         return suppress(found, self.config.cross_label_iou)
+
+    def world_point(
+        self, inst: Instance, calib: Calibration, depth_m: np.ndarray | None = None
+    ) -> np.ndarray | None:
+        """The instance's world point: measured depth when there is a depth image, else the ray of its top
+        face's centre cut with the top plane (z set back to the centre plane), else the ray of its
+        centroid cut with its class's centre plane (paper Section 2.1)."""
+        if depth_m is not None:
+            point = depth_point(inst, depth_m, calib)
+            if point is not None:
+                return point
+        centre_z = self.plane_z.get(inst.label, self.config.support_z + self.config.default_height)
+        if inst.top is not None and self.config.use_top_faces:
+            top_z = self.top_z.get(inst.label, self.config.top_height(inst.label))
+            top = back_project_to_plane(inst.top, calib, top_z)
+            if top is not None:
+                return np.array([top[0], top[1], centre_z])
+        return plane_point(inst, calib, centre_z)
 
     def perceive_frame(
         self,
@@ -92,11 +111,7 @@ class Perception:
             depth_m = as_depth(depth, camera.width, camera.height, self.config.depth_scale)
         detections = []
         for inst in self.instances(image):
-            point = None
-            if depth_m is not None:
-                point = depth_point(inst, depth_m, calib)
-            if point is None:
-                point = plane_point(inst, calib, self.plane_z[inst.label])
+            point = self.world_point(inst, calib, depth_m)
             if point is None or not np.isfinite(point).all():
                 continue
             position = [round(float(c), POSITION_DECIMALS) for c in point]
