@@ -402,7 +402,8 @@ class Executor:
     def _navigate(self) -> Generator[Cue, None, bool]:
         yaw = float(self._base_cmd[2])
         c, s = math.cos(yaw), math.sin(yaw)
-        offset: FloatArray = np.array([[c, -s], [s, c]]) @ np.asarray(self.config.standoff, dtype=np.float64)
+        rot = np.array([[c, -s], [s, c]], dtype=np.float64)
+        offset = np.asarray(rot @ np.asarray(self.config.standoff, dtype=np.float64), dtype=np.float64)
         goal = self.target_point()[:2] - offset
         target = self.binder.step.target if self.binder is not None else None
         track = offset if target is not None and target.track_id is not None else None

@@ -1,0 +1,209 @@
+"""The executor in the ManiSkill sim: cue reprojection against the simulator's cameras, a fixed place under
+base motion, live re-grounding of a moved object (the paper's perturbation demo) and T1 end to end.
+
+Every episode resumes from its recording's end state (the session fixture `recordings`); the memory is
+warmed by running perception over the recorded frames and keeps updating from live frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.sim
+
+SEEDS = [0, 1]
+
+
+@pytest.fixture(scope="module")
+def env():
+    from occ4m.executor.episode import make_env
+
+    e = make_env("T1")
+    yield e
+    e.close()
+
+
+def episode_of(recordings, seed: int):
+    from occ4m.sim.recording import episode_dir, load_episode
+
+    return load_episode(episode_dir(recordings, "T1", seed))
+
+
+def start(env, recordings, seed: int):
+    """Resume the episode's end state; its Perception and a Memory warmed on the recorded frames."""
+    from occ4m.executor.episode import resume, warm_memory
+
+    episode = episode_of(recordings, seed)
+    perception, memory = warm_memory(episode)
+    resume(env, episode)
+    return episode, perception, memory
+
+
+def true_position(env, name: str) -> np.ndarray:
+    return env.unwrapped.actors[name].pose.p[0].cpu().numpy().astype(np.float64)
+
+
+def sim_pixel(env, camera: str, point) -> np.ndarray:
+    """The pixel of a world point by the simulator's own camera model (SAPIEN camera pose and intrinsics,
+    converted here, independently of occ4m.geometry)."""
+    cam = env.unwrapped.scene.sensors[camera].camera
+    model = cam.get_model_matrix()[0].cpu().numpy().astype(np.float64)  # camera (x fwd, y left, z up) -> world
+    K = cam.get_intrinsic_matrix()[0].cpu().numpy().astype(np.float64)
+    local = np.linalg.inv(model) @ np.append(np.asarray(point, dtype=np.float64), 1.0)
+    x, y, z = local[:3]  # OpenGL convention: the camera looks down -z, y up
+    u = K[0, 0] * (x / -z) + K[0, 2]
+    v = K[1, 1] * (-y / -z) + K[1, 2]
+    return np.array([u, v])
+
+
+def test_cue_pixel_is_the_projection_of_the_ground_truth_point(env, recordings):
+    from occ4m.executor.core import Executor
+    from occ4m.schemas import Plan, PlanStep, Target
+
+    episode, perception, memory = start(env, recordings, 0)
+    place = episode.meta.ground_truth["transfers"][0]["place"]["position"]
+    red = true_position(env, "red_cube").tolist()
+    plan = Plan(
+        steps=[
+            PlanStep(skill="place", target=Target(point=place)),
+            PlanStep(skill="place", target=Target(point=red)),
+        ]
+    )
+    ex = Executor(env, plan, memory, perception)
+    for i, step in enumerate(plan.steps):
+        gen = ex.run_step(i, step)
+        cue = next(gen)  # the first cue of the step, before anything moved
+        gen.close()
+        assert cue.in_view and cue.pixel is not None
+        assert np.abs(np.array(cue.pixel) - sim_pixel(env, "shoulder", step.target.point)).max() < 1.0
+    # the ring is drawn where the cue is, on the live image
+    image = ex.cue_image()
+    assert image is not None and image.shape == (224, 224, 3)
+    assert not np.array_equal(image, ex.last_rgb)
+
+
+def test_historical_place_cue_stays_fixed_in_the_world_while_its_pixel_moves_under_base_motion(env, recordings):
+    from occ4m.executor.core import Executor
+    from occ4m.schemas import Plan, PlanStep, Target
+
+    _, perception, memory = start(env, recordings, 1)
+    base = env.unwrapped.base_pose()
+    place = [float(base[0]) + 0.65, float(base[1]) + 0.2, 0.025]  # navigate 0.2 m sideways toward it
+    plan = Plan(steps=[PlanStep(skill="navigate", target=Target(point=place))])
+    ex = Executor(env, plan, memory, perception)
+    seen = []
+    for cue in ex.run():
+        seen.append((cue, sim_pixel(env, "shoulder", place)))
+    assert ex.result().steps[0].ok
+    moved = env.unwrapped.base_pose()
+    assert moved[:2] == pytest.approx([base[0], base[1] + 0.2], abs=0.01)
+    assert all(c.world_point == pytest.approx(place) for c, _ in seen)
+    for cue, expected in seen:
+        assert np.abs(np.array(cue.pixel) - expected).max() < 1.0
+    pixels = np.array([c.pixel for c, _ in seen])
+    assert np.ptp(pixels[:, 0]) > 40  # the base moved 0.2 m to the left: the place moves across the image
+
+
+class MoveObject:
+    """Once the pick's first arm path is planned, slide `name` by `offset` over `seconds` (as a person
+    would move it), kinematically, one control step at a time."""
+
+    def __init__(self, name: str, offset: np.ndarray, seconds: float = 1.0) -> None:
+        self.name, self.offset, self.seconds = name, np.asarray(offset, dtype=np.float64), seconds
+        self.start_t: float | None = None
+        self.origin: np.ndarray | None = None
+        self.done = False
+
+    def __call__(self, ex) -> None:
+        import torch
+        from mani_skill.utils.structs import Pose
+
+        if self.done or ex.arm.calls < 1 or not ex._steps == []:
+            return
+        actor = ex.u.actors[self.name]
+        if self.start_t is None:
+            self.start_t, self.origin = ex.t, actor.pose.p[0].cpu().numpy().astype(np.float64)
+        s = min(1.0, (ex.t - self.start_t) / self.seconds)
+        p = self.origin + self.offset * (1 - np.cos(np.pi * s)) / 2
+        actor.set_pose(Pose.create_from_pq(p=torch.as_tensor(p, dtype=torch.float32)[None]))
+        actor.set_linear_velocity(torch.zeros((1, 3)))
+        actor.set_angular_velocity(torch.zeros((1, 3)))
+        self.done = s >= 1.0
+
+
+def free_offset(env, episode, name: str, distance: float = 0.2) -> np.ndarray:
+    """A planar offset of `distance` that keeps the object on the table and clear of the others."""
+    me = true_position(env, name)
+    others = [true_position(env, o.name) for o in episode.meta.objects if o.name != name]
+    others = [o for o in others if abs(o[0]) < 1 and abs(o[1]) < 1]
+    best, score = None, -1.0
+    for a in np.linspace(0, 2 * np.pi, 16, endpoint=False):
+        off = distance * np.array([np.cos(a), np.sin(a), 0.0])
+        end = me + off
+        if not (-0.2 <= end[0] <= 0.12 and -0.22 <= end[1] <= 0.22):
+            continue
+        clear = min([np.linalg.norm((end - o)[:2]) for o in others] + [1.0])
+        if clear > score:
+            best, score = off, clear
+    assert best is not None and score > 0.08
+    return best
+
+
+def test_track_bound_cue_follows_an_object_moved_after_the_plan_and_the_pick_succeeds_there(
+    env, recordings, monkeypatch
+):
+    import occ4m.planner
+    import occ4m.planner.core
+    from occ4m.executor.core import Executor
+    from occ4m.executor.episode import ground_truth_plan
+
+    episode, perception, memory = start(env, recordings, 0)
+    plan = ground_truth_plan(episode, memory.snapshot())
+    assert plan.steps[0].skill == "pick" and plan.steps[0].target.track_id
+
+    def no_planner(*args, **kwargs):
+        raise AssertionError("the planner must not be called during execution")
+
+    monkeypatch.setattr(occ4m.planner, "plan", no_planner)
+    monkeypatch.setattr(occ4m.planner.core, "plan", no_planner)
+    before = true_position(env, "red_cube")
+    offset = free_offset(env, episode, "red_cube")
+    mover = MoveObject("red_cube", offset)
+    ex = Executor(env, plan, memory, perception, on_step=mover)
+    gen = ex.run()
+    cues = []
+    for cue in gen:
+        cues.append(cue)
+        if ex._steps:  # the pick is over: stop before the place
+            break
+    gen.close()
+    pick = ex._steps[0]
+    assert mover.done and pick.skill == "pick" and pick.ok, pick
+    assert env.unwrapped.agent.is_grasping(env.unwrapped.actors["red_cube"]).item()
+    new_place = before + offset
+    tcp = env.unwrapped.agent.tcp.pose.p[0].cpu().numpy()
+    assert np.linalg.norm(tcp[:2] - new_place[:2]) < 0.03  # picked where the object is now
+    # the cue followed the live track: first at the old place, later at the new one
+    first, moved = np.array(cues[0].world_point), [np.array(c.world_point) for c in cues]
+    assert np.linalg.norm(first[:2] - before[:2]) < 0.02
+    assert min(np.linalg.norm(m[:2] - new_place[:2]) for m in moved) < 0.02
+    assert pick.cue_updates >= 3 and pick.replans >= 1
+    print(f"perturbation: {pick.cue_updates} cue updates, {pick.replans} arm re-plans, {len(cues)} cues")
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_pick_and_place_succeeds_on_T1_by_the_native_criterion(env, recordings, seed):
+    from occ4m.executor.core import Executor
+    from occ4m.executor.episode import ground_truth_plan
+    from occ4m.planner import plan as plan_goal
+
+    episode, perception, memory = start(env, recordings, seed)
+    snapshot = memory.snapshot()
+    # seed 0: the ground-truth plan; seed 1: the planner's plan over the warmed memory
+    plan = ground_truth_plan(episode, snapshot) if seed == SEEDS[0] else plan_goal(episode.meta.goal, snapshot)
+    assert [s.skill for s in plan.steps] == ["pick", "place"]
+    result = Executor(env, plan, memory, perception).execute()
+    assert all(s.ok for s in result.steps), result.steps
+    assert result.success, result.evaluation
+    assert result.cues > 0 and result.frames > 0
