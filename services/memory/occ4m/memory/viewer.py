@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
+import math
 import os
 import threading
 from collections import deque
@@ -42,6 +44,10 @@ from occ4m.schemas import CameraFrame, Cue, MemoryEvent, MemorySnapshot, Plan
 VIEWER_EVENTS = 500
 #: Messages queued per page; a page that falls further behind loses the oldest (the newest state wins).
 QUEUE_SIZE = 64
+#: Points kept per track trail, and the planar step (metres) that adds one: what a page that connects
+#: late is shown of the motion so far (a connected page extends the trails itself).
+TRAIL_POINTS = 400
+TRAIL_STEP_M = 0.005
 #: Seconds between SSE comments that keep idle connections open through proxies.
 KEEPALIVE_S = 15.0
 #: Environment variable naming the folders whose episodes the viewer offers for replay.
@@ -98,6 +104,7 @@ class ViewerHub:
         self.rejected: dict[str, int] = {"snapshot": 0, "camera": 0, "cue": 0, "plan": 0}
         self.last_error: str | None = None
         self._changed = threading.Condition()
+        self._trails: dict[str, deque[tuple[float, float]]] = {}
 
     # -- publishing (any thread) ---------------------------------------------------------------------------
 
@@ -117,10 +124,16 @@ class ViewerHub:
         event_data = [
             e.model_dump_json().encode() if isinstance(e, MemoryEvent) else _json(e) for e in events
         ]
+        try:
+            objects = json.loads(data)["objects"]
+        except (ValueError, KeyError, TypeError) as exc:
+            self._reject("snapshot", ValueError(f"not a MemorySnapshot: {exc}"))
+            return
         with self._lock:
             self._snapshot = data
             self._snapshot_seq += 1
             self._events.extend(event_data)
+            self._extend_trails(objects)
         if event_data:
             self._broadcast(b"events", b"[" + b",".join(event_data) + b"]")
         self._broadcast(b"snapshot", data)
@@ -206,6 +219,7 @@ class ViewerHub:
             self._snapshot = snapshot if snapshot is not None else b'{"t":null,"frame":null,"objects":[]}'
             self._snapshot_seq += 1
             self._events.clear()
+            self._trails.clear()
         self._broadcast(b"state", self.state_json())
 
     # -- reading -------------------------------------------------------------------------------------------
@@ -214,12 +228,14 @@ class ViewerHub:
         """Everything a page needs on connecting: snapshot, recent events, images, cue, plan, counters."""
         with self._lock:
             images = [_json(im.header) for im in self._images.values()]
+            trails = _json({k: list(v) for k, v in self._trails.items()})
             parts = [
                 b'{"snapshot":' + self._snapshot,
                 b',"events":[' + b",".join(self._events) + b"]",
                 b',"images":[' + b",".join(images) + b"]",
                 b',"cue":' + self._cue,
                 b',"plan":' + self._plan,
+                b',"trails":' + trails,
                 b',"rejected":' + _json(self.rejected),
                 b',"snapshot_seq":' + str(self._snapshot_seq).encode() + b"}",
             ]
@@ -270,6 +286,15 @@ class ViewerHub:
             self.last_error = f"{what}: {exc}"
         with self._changed:
             self._changed.notify_all()
+
+    def _extend_trails(self, objects: list[dict[str, Any]]) -> None:
+        for obj in objects:
+            x, y = float(obj["position"][0]), float(obj["position"][1])
+            trail = self._trails.get(obj["id"])
+            if trail is None:
+                self._trails[obj["id"]] = deque([(round(x, 4), round(y, 4))], maxlen=TRAIL_POINTS)
+            elif math.hypot(x - trail[-1][0], y - trail[-1][1]) >= TRAIL_STEP_M:
+                trail.append((round(x, 4), round(y, 4)))
 
     def wait_until(self, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
         """Block until `predicate()` holds, re-checking after every published change; False on timeout."""

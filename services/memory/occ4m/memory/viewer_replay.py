@@ -202,6 +202,32 @@ def _perception_frames(episode: Any, camera: str) -> Iterator[tuple[int, Detecti
 Detections = Literal["auto", "file", "perception", "ground_truth"]
 
 
+def recording_frames(
+    episode: Any, camera: str = "shoulder", detections: Detections = "auto"
+) -> tuple[str, Iterable[tuple[int, DetectionFrame | BadLine]]]:
+    """The memory's input for a loaded recording (`occ4m.sim.recording.Episode`): (source name,
+    (line or frame number, DetectionFrame) pairs). "auto" takes the first available of the folder's
+    `detections.jsonl`, the perception core, the ground truth."""
+    detections_file = Path(episode.path) / "detections.jsonl"
+    if detections == "auto":
+        if detections_file.is_file():
+            detections = "file"
+        else:
+            try:
+                import occ4m.perception.pipeline  # noqa: F401
+
+                detections = "perception"
+            except ModuleNotFoundError:
+                detections = "ground_truth"
+    if detections == "file":
+        if not detections_file.is_file():
+            raise ReplayError(f"recording {episode.path} has no detections.jsonl")
+        return SOURCE_DETECTIONS_FILE, read_stream(detections_file)
+    if detections == "perception":
+        return SOURCE_PERCEPTION, _perception_frames(episode, camera)
+    return SOURCE_GROUND_TRUTH, _ground_truth_frames(episode, camera)
+
+
 def replay_recording(
     path: Path,
     config: MemoryConfig | None = None,
@@ -224,26 +250,7 @@ def replay_recording(
     if f"{camera}_rgb" not in episode.frames:
         raise ReplayError(f"recording {path} has no {camera!r} camera")
     name = name or path.name
-    detections_file = path / "detections.jsonl"
-    frames: Iterable[tuple[int, DetectionFrame | BadLine]]
-    if detections == "auto":
-        if detections_file.is_file():
-            detections = "file"
-        else:
-            try:
-                import occ4m.perception.pipeline  # noqa: F401
-
-                detections = "perception"
-            except ModuleNotFoundError:
-                detections = "ground_truth"
-    if detections == "file":
-        if not detections_file.is_file():
-            raise ReplayError(f"recording {path} has no detections.jsonl")
-        source, frames = SOURCE_DETECTIONS_FILE, read_stream(detections_file)
-    elif detections == "perception":
-        source, frames = SOURCE_PERCEPTION, _perception_frames(episode, camera)
-    else:
-        source, frames = SOURCE_GROUND_TRUTH, _ground_truth_frames(episode, camera)
+    source, frames = recording_frames(episode, camera, detections)
     replay = EpisodeReplay.from_frames(name, source, frames, config)
     if len(replay.snapshots) == episode.num_frames:
         replay.images = episode.frames[f"{camera}_rgb"]

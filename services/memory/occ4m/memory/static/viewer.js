@@ -140,6 +140,8 @@ function mapBounds(v) {
   };
 }
 
+const tick = (v) => (Math.abs(v) < 1e-9 ? "0" : v.toFixed(1));
+
 function drawGrid(svg, m) {
   const g = el("g", { class: "grid" }, svg);
   const step = m.half > 1.2 ? 0.5 : m.half > 0.5 ? 0.2 : 0.1;
@@ -147,12 +149,12 @@ function drawGrid(svg, m) {
   for (let x = lo(m.cx); x <= m.cx + m.half + 1e-9; x += step) {
     const X = m.x(x);
     el("line", { x1: X, y1: MAP_PAD, x2: X, y2: MAP_SIZE - MAP_PAD, class: Math.abs(x) < 1e-9 ? "axis" : "" }, g);
-    el("text", { x: X, y: MAP_SIZE - MAP_PAD + 14, "text-anchor": "middle" }, g).textContent = x.toFixed(1);
+    el("text", { x: X, y: MAP_SIZE - MAP_PAD + 14, "text-anchor": "middle" }, g).textContent = tick(x);
   }
   for (let y = lo(m.cy); y <= m.cy + m.half + 1e-9; y += step) {
     const Y = m.y(y);
     el("line", { x1: MAP_PAD, y1: Y, x2: MAP_SIZE - MAP_PAD, y2: Y, class: Math.abs(y) < 1e-9 ? "axis" : "" }, g);
-    el("text", { x: MAP_PAD - 4, y: Y + 3, "text-anchor": "end" }, g).textContent = y.toFixed(1);
+    el("text", { x: MAP_PAD - 4, y: Y + 3, "text-anchor": "end" }, g).textContent = tick(y);
   }
 }
 
@@ -410,7 +412,9 @@ function connect() {
   es.addEventListener("state", (m) => {
     const st = JSON.parse(m.data);
     const L = S.live;
-    L.trails = {}; L.trailLast = {}; S.bounds.live = null; // (re)connected, or the memory was reset
+    // (re)connected, or the memory was reset: the service's trails so far
+    L.trails = st.trails || {}; S.bounds.live = null;
+    L.trailLast = Object.fromEntries(Object.entries(L.trails).map(([id, pts]) => [id, pts[pts.length - 1]]));
     L.snapshot = st.snapshot; L.events = st.events; L.cue = st.cue; L.plan = st.plan;
     liveTrails(st.snapshot);
     for (const im of st.images) liveImage(im);
