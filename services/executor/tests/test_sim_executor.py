@@ -48,7 +48,9 @@ def sim_pixel(env, camera: str, point) -> np.ndarray:
     """The pixel of a world point by the simulator's own camera model (SAPIEN camera pose and intrinsics,
     converted here, independently of occ4m.geometry)."""
     cam = env.unwrapped.scene.sensors[camera].camera
-    model = cam.get_model_matrix()[0].cpu().numpy().astype(np.float64)  # camera (x fwd, y left, z up) -> world
+    model = (
+        cam.get_model_matrix()[0].cpu().numpy().astype(np.float64)
+    )  # camera (x fwd, y left, z up) -> world
     K = cam.get_intrinsic_matrix()[0].cpu().numpy().astype(np.float64)
     local = np.linalg.inv(model) @ np.append(np.asarray(point, dtype=np.float64), 1.0)
     x, y, z = local[:3]  # OpenGL convention: the camera looks down -z, y up
@@ -83,7 +85,9 @@ def test_cue_pixel_is_the_projection_of_the_ground_truth_point(env, recordings):
     assert not np.array_equal(image, ex.last_rgb)
 
 
-def test_historical_place_cue_stays_fixed_in_the_world_while_its_pixel_moves_under_base_motion(env, recordings):
+def test_historical_place_cue_stays_fixed_in_the_world_while_its_pixel_moves_under_base_motion(
+    env, recordings
+):
     from occ4m.executor.core import Executor
     from occ4m.schemas import Plan, PlanStep, Target
 
@@ -119,7 +123,7 @@ class MoveObject:
         import torch
         from mani_skill.utils.structs import Pose
 
-        if self.done or ex.arm.calls < 1 or not ex._steps == []:
+        if self.done or ex.arm.calls < 1 or ex.step_results != []:
             return
         actor = ex.u.actors[self.name]
         if self.start_t is None:
@@ -175,10 +179,10 @@ def test_track_bound_cue_follows_an_object_moved_after_the_plan_and_the_pick_suc
     cues = []
     for cue in gen:
         cues.append(cue)
-        if ex._steps:  # the pick is over: stop before the place
+        if ex.step_results:  # the pick is over: stop before the place
             break
     gen.close()
-    pick = ex._steps[0]
+    pick = ex.step_results[0]
     assert mover.done and pick.skill == "pick" and pick.ok, pick
     assert env.unwrapped.agent.is_grasping(env.unwrapped.actors["red_cube"]).item()
     new_place = before + offset
@@ -201,7 +205,9 @@ def test_pick_and_place_succeeds_on_T1_by_the_native_criterion(env, recordings, 
     episode, perception, memory = start(env, recordings, seed)
     snapshot = memory.snapshot()
     # seed 0: the ground-truth plan; seed 1: the planner's plan over the warmed memory
-    plan = ground_truth_plan(episode, snapshot) if seed == SEEDS[0] else plan_goal(episode.meta.goal, snapshot)
+    plan = (
+        ground_truth_plan(episode, snapshot) if seed == SEEDS[0] else plan_goal(episode.meta.goal, snapshot)
+    )
     assert [s.skill for s in plan.steps] == ["pick", "place"]
     result = Executor(env, plan, memory, perception).execute()
     assert all(s.ok for s in result.steps), result.steps

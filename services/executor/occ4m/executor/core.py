@@ -141,7 +141,7 @@ class Executor:
         self.last_rgb: np.ndarray | None = None
         self.last_camera: CameraInfo | None = None
         self._snapshot: MemorySnapshot | None = None
-        self._steps: list[StepResult] = []
+        self.step_results: list[StepResult] = []  # one per finished step
         self._wall = 0.0
 
     # -- public --------------------------------------------------------------------------------------------
@@ -170,7 +170,7 @@ class Executor:
             ok = bool((yield from skill()))
         except MotionPlanningError as exc:
             ok, error = False, str(exc)
-        self._steps.append(
+        self.step_results.append(
             StepResult(
                 index=index,
                 skill=step.skill,
@@ -198,7 +198,7 @@ class Executor:
         evaluation = {k: _scalar(v) for k, v in info.items()}
         return ExecutionResult(
             success=bool(evaluation.get("success", False)),
-            steps=list(self._steps),
+            steps=list(self.step_results),
             cues=len(self.cues),
             cue_updates=self.cue_updates,
             frames=self.frames,
