@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from occ4m.planner.errors import AmbiguousMemory, MemoryQueryError
+from occ4m.planner.errors import AmbiguousMemory, MemoryQueryError, PlanningError
 from occ4m.schemas import MemorySnapshot, ObjectRecord
 
 #: Words folded to one spelling on both sides of a match (goal phrases and memory labels).
@@ -37,6 +37,15 @@ SYNONYMS: dict[str, str] = {
     "placard": "sign",
     "card": "sign",
 }
+
+#: The sim suite's fixed table geometry (services/sim layout: table A at the origin, table B 1.6 m along
+#: +y): where "on table A/B" is judged when the caller names no table positions of its own.
+DEFAULT_TABLES: dict[str, list[float]] = {"table A": [0.0, 0.0, 0.0], "table B": [0.0, 1.6, 0.0]}
+
+
+class QueryParamError(MemoryQueryError):
+    """A query was called with unknown, missing or malformed parameters (HTTP 400, not 404)."""
+
 
 #: Order of preference among track states when a phrase must name one current object.
 _STATE_RANK = {"visible": 0, "missing": 1, "out_of_view": 2}
@@ -285,6 +294,26 @@ def colocated(
     return near[0][1]
 
 
+def recoloured(
+    snapshot: MemorySnapshot, what: str | Phrase, claimed: Iterable[str] = (), radius: float = 0.05
+) -> list[tuple[ObjectRecord, ObjectRecord]]:
+    """Sorting by original colour (T6): (original track, its current track) for every track the phrase
+    names ("red cube": the originally red cubes), in order of appearance. The current track is the visible
+    track of another label now at the original's last pose (the same physical object, recoloured in place),
+    or the original itself when nothing replaced it. No current track serves two originals."""
+    taken = set(claimed)
+    out = []
+    for original in sorted(find(snapshot, what), key=lambda o: (o.first_seen, o.id)):
+        now = colocated(snapshot, original, radius=radius, exclude=taken) or original
+        if now.id in taken:
+            raise AmbiguousMemory(f"{now.id} is the current track of two original objects")
+        taken.add(now.id)
+        out.append((original, now))
+    if not out:
+        raise MemoryQueryError(f"no {_phrase(what)} in memory, now or before")
+    return out
+
+
 # -- ordinals ----------------------------------------------------------------------------------------------
 
 ORDINALS: dict[str, int] = {
@@ -328,11 +357,15 @@ def _answer(obj: ObjectRecord) -> dict[str, Any]:
     return {"track_id": obj.id, "label": obj.label, "position": list(obj.position), "state": obj.state}
 
 
+def _on(params: Mapping[str, str]) -> dict[str, Any]:
+    return {"on": params["on"], "places": DEFAULT_TABLES} if params.get("on") else {}
+
+
 def _int(params: Mapping[str, str], key: str) -> int:
     try:
         return int(params[key])
     except ValueError:
-        raise MemoryQueryError(f"parameter {key!r} must be an integer, got {params[key]!r}") from None
+        raise QueryParamError(f"parameter {key!r} must be an integer, got {params[key]!r}") from None
 
 
 @dataclass(frozen=True)
@@ -343,21 +376,21 @@ class Query:
     params: dict[str, str]
     optional: tuple[str, ...]
     answer: Callable[[MemorySnapshot, Mapping[str, str]], dict[str, Any]]
-    kind: Literal["object", "point"] = "object"
+    kind: Literal["object", "point", "list"] = "object"
 
 
 QUERIES: dict[str, Query] = {
     "object": Query(
         "the one current object a phrase names (visible tracks first)",
-        {"phrase": "object phrase, e.g. 'red cube'"},
-        (),
-        lambda s, p: _answer(the_object(s, p["phrase"])),
+        {"phrase": "object phrase, e.g. 'red cube'", "on": "table name, e.g. 'table B' (optional)"},
+        ("on",),
+        lambda s, p: _answer(the_object(s, p["phrase"], **_on(p))),
     ),
     "last_location": Query(
         "the last detected pose of the object a phrase names (vanished tracks first)",
-        {"phrase": "object phrase, e.g. 'green cube'"},
-        (),
-        lambda s, p: _answer(vanished_object(s, p["phrase"])),
+        {"phrase": "object phrase, e.g. 'green cube'", "on": "table name, e.g. 'table A' (optional)"},
+        ("on",),
+        lambda s, p: _answer(vanished_object(s, p["phrase"], **_on(p))),
     ),
     "kth_appeared": Query(
         "the k-th object of a class to appear (by first_seen; k=-1 is the last)",
@@ -384,6 +417,15 @@ QUERIES: dict[str, Query] = {
         (),
         lambda s, p: _answer(cover_containing(s, p["phrase"])),
     ),
+    "recoloured": Query(
+        "sorting by original colour: the current track of every object the phrase named originally",
+        {"phrase": "original class phrase, e.g. 'red cube'"},
+        (),
+        lambda s, p: {
+            "tracks": [{**_answer(now), "original_id": o.id} for o, now in recoloured(s, p["phrase"])]
+        },
+        "list",
+    ),
 }
 
 
@@ -398,13 +440,13 @@ def run_query(snapshot: MemorySnapshot, name: str, params: Mapping[str, str]) ->
     """Answer a public query by name with string parameters (as from a URL query string)."""
     query = QUERIES.get(name)
     if query is None:
-        raise MemoryQueryError(f"unknown query {name!r}; known: {sorted(QUERIES)}")
+        raise QueryParamError(f"unknown query {name!r}; known: {sorted(QUERIES)}")
     missing = [k for k in query.params if k not in params and k not in query.optional]
     if missing:
-        raise MemoryQueryError(f"query {name!r} needs parameters {missing}")
+        raise QueryParamError(f"query {name!r} needs parameters {missing}")
     unknown = sorted(set(params) - set(query.params))
     if unknown:
-        raise MemoryQueryError(f"query {name!r} has no parameters {unknown}; it takes {sorted(query.params)}")
+        raise QueryParamError(f"query {name!r} has no parameters {unknown}; it takes {sorted(query.params)}")
     return {"query": name, **query.answer(snapshot, params)}
 
 
@@ -425,3 +467,12 @@ def tool_specs() -> list[dict[str, Any]]:
         }
         for name, q in QUERIES.items()
     ]
+
+
+def http_status(exc: PlanningError) -> int:
+    """The HTTP status for a query failure: 400 bad parameters, 409 ambiguous memory, 404 no answer."""
+    if isinstance(exc, QueryParamError):
+        return 400
+    if isinstance(exc, AmbiguousMemory):
+        return 409
+    return 404

@@ -29,9 +29,7 @@ from occ4m.planner import queries as q
 from occ4m.planner.errors import GoalNotUnderstood, MemoryQueryError, PlanningError
 from occ4m.schemas import MemorySnapshot, ObjectRecord, Plan, PlanStep, Target
 
-#: The sim suite's fixed table geometry (services/sim layout: table A at the origin, table B 1.6 m along
-#: +y), used to place objects "on table A/B" when the caller gives no table positions of its own.
-DEFAULT_PLACES: dict[str, list[float]] = {"table A": [0.0, 0.0, 0.0], "table B": [0.0, 1.6, 0.0]}
+DEFAULT_PLACES = q.DEFAULT_TABLES
 
 #: Nouns understood even before memory holds such an object.
 BASE_NOUNS = frozenset({"cube", "marker", "sign", "cover", "bin", "object", "item", "thing"})
@@ -440,14 +438,9 @@ def _sort_steps(goal: str, snapshot: MemorySnapshot, vocab: Vocabulary) -> list[
     claimed: set[str] = set()
     for colour in colours:
         bin_point = _bin_for(colour, colours, text, places, snapshot)
-        originals = sorted(q.find(snapshot, f"{colour} {noun}"), key=lambda o: (o.first_seen, o.id))
-        for original in originals:
-            now = q.colocated(snapshot, original, exclude=claimed)
-            target = now or original
-            if target.id in claimed:
-                raise q.AmbiguousMemory(f"{target.id} is the current track of two original objects")
-            claimed.add(target.id)
-            steps.append(PlanStep(skill="pick", target=Target(track_id=target.id)))
+        for _, now in q.recoloured(snapshot, f"{colour} {noun}", claimed):
+            claimed.add(now.id)
+            steps.append(PlanStep(skill="pick", target=Target(track_id=now.id)))
             steps.append(PlanStep(skill="place", target=Target(point=list(bin_point))))
     return steps
 
@@ -504,6 +497,8 @@ def plan_rules(
     vocab = Vocabulary(nouns=frozenset(nouns), places=given)
     if _SORT_RE.search(goal.lower()):
         steps = _sort_steps(goal, snapshot, vocab)
+        if navigate:
+            steps = [m for st in steps for m in (PlanStep(skill="navigate", target=st.target), st)]
     else:
         clauses = parse_goal(goal, vocab)
         tables_named = "@table_" in _normalise(goal, Vocabulary(nouns=vocab.nouns, places={}))

@@ -1,0 +1,130 @@
+"""`occ4m plan GOAL SNAPSHOT.json`: one planner call; prints the Plan JSON on stdout.
+
+    occ4m plan "Put the red cube where the green cube was." snapshot.json
+    occ4m memory replay stream.jsonl | occ4m plan "Put the red cube where the green cube was." -
+    occ4m plan "$GOAL" snapshot.json --backend openai --base-url http://localhost:11434/v1 --model qwen2.5:7b
+    occ4m plan "$GOAL" snapshot.json --places places.json          # {"left bin": [x, y, z], ...}
+    occ4m plan "$GOAL" snapshot.json --episode DIR/T6_0             # tables and bins of a recording
+
+Exit status: 0 a plan, 1 a planning failure (goal not understood, ambiguous memory, bad model answer; the
+reason on stderr), 2 bad input (unreadable or invalid snapshot, places or config).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from occ4m.planner.config import BACKENDS, PlannerConfig
+from occ4m.planner.core import plan
+from occ4m.planner.errors import PlanningError
+from occ4m.planner.places import episode_places
+from occ4m.schemas import MemorySnapshot
+
+
+class InputError(Exception):
+    """An input file is unreadable or invalid."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="occ4m plan", description="goal + MemorySnapshot JSON -> Plan JSON")
+    p.add_argument("goal", help="the goal text")
+    p.add_argument("snapshot", help="MemorySnapshot JSON file ('-' reads stdin)")
+    p.add_argument("--backend", choices=BACKENDS, default=None, help="planner backend (default: rules)")
+    p.add_argument("--places", type=Path, help="JSON file of named places: {name: [x, y, z]}")
+    p.add_argument(
+        "--episode", type=Path, help="a recorded episode folder: use its tables and bins as places"
+    )
+    p.add_argument("--config", type=Path, help="PlannerConfig JSON (see occ4m.planner.config)")
+    p.add_argument("--model", help="model name for the gemini/openai backend")
+    p.add_argument("--base-url", help="endpoint for the gemini/openai backend")
+    p.add_argument("--retries", type=int, help="re-ask a model after a malformed answer (default 0)")
+    p.add_argument("--navigate", action="store_true", default=None, help="rules: navigate before every step")
+    p.add_argument("--out", type=Path, help="write the plan here as well as to stdout")
+    return p
+
+
+def _read_json(path: str | Path, what: str) -> Any:
+    try:
+        text = sys.stdin.read() if str(path) == "-" else Path(path).read_text()
+        return json.loads(text)
+    except OSError as exc:
+        raise InputError(f"cannot read the {what} {path}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"the {what} {path} is not JSON: {exc.msg} at line {exc.lineno}") from None
+
+
+def _validation(what: str, exc: ValidationError) -> InputError:
+    problems = "; ".join(f"{'.'.join(map(str, e['loc'])) or '(root)'}: {e['msg']}" for e in exc.errors()[:5])
+    return InputError(f"invalid {what}: {problems}")
+
+
+def _places(args: argparse.Namespace) -> dict[str, list[float]] | None:
+    places: dict[str, list[float]] = {}
+    if args.episode is not None:
+        meta = _read_json(args.episode / "episode.json", "episode")
+        places.update(episode_places(meta))
+    if args.places is not None:
+        data = _read_json(args.places, "places file")
+        ok = isinstance(data, dict) and all(
+            isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v)
+            for v in data.values()
+        )
+        if not ok:
+            raise InputError(f"the places file {args.places} must map names to [x, y, z]")
+        places.update({str(k): [float(x) for x in v] for k, v in data.items()})
+    return places or None
+
+
+def _config(args: argparse.Namespace) -> PlannerConfig:
+    data = _read_json(args.config, "config") if args.config is not None else {}
+    if not isinstance(data, dict):
+        raise InputError(f"the config {args.config} must be a JSON object")
+    try:
+        cfg = PlannerConfig.model_validate(data)
+    except ValidationError as exc:
+        raise _validation("planner config", exc) from None
+    update: dict[str, Any] = {}
+    if args.backend is not None:
+        update["backend"] = args.backend
+    if args.retries is not None:
+        update["retries"] = args.retries
+    if args.navigate:
+        update["navigate"] = True
+    cfg = cfg.model_copy(update=update)
+    model_update = {k: v for k, v in (("model", args.model), ("base_url", args.base_url)) if v is not None}
+    if model_update:
+        if cfg.backend == "rules":
+            raise InputError("--model and --base-url apply to --backend gemini or openai")
+        section = getattr(cfg, cfg.backend)
+        setattr(cfg, cfg.backend, section.model_copy(update=model_update))
+    return PlannerConfig.model_validate(cfg.model_dump())
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        cfg = _config(args)
+        try:
+            snapshot = MemorySnapshot.model_validate(_read_json(args.snapshot, "snapshot"))
+        except ValidationError as exc:
+            raise _validation(f"MemorySnapshot in {args.snapshot}", exc) from None
+        places = _places(args)
+    except InputError as exc:
+        print(f"occ4m plan: {exc}", file=sys.stderr)
+        return 2
+    try:
+        result = plan(args.goal, snapshot, places=places, config=cfg)
+    except PlanningError as exc:
+        print(f"occ4m plan: planning failed ({type(exc).__name__}): {exc}", file=sys.stderr)
+        return 1
+    text = result.model_dump_json(exclude_none=True, indent=1)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+    print(text)
+    return 0
