@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from pydantic import TypeAdapter
 
 from occ4m.memory.stream import BadLine, parse_frame, read_stream
 from occ4m.memory.tracker import FrameRejected, Memory
@@ -33,6 +34,8 @@ MAX_REPLAY_FRAMES = 50_000
 TRAIL_STEP_M = 0.005
 #: Replays kept open at once; the least recently used is dropped first.
 OPEN_REPLAYS = 4
+
+_SNAPSHOT_JSON = TypeAdapter(dict[str, Any])
 
 SOURCE_STREAM = "stream"
 SOURCE_DETECTIONS_FILE = "detections.jsonl"
@@ -56,6 +59,7 @@ class EpisodeReplay:
     cameras: list[dict[str, Any] | None] = field(default_factory=list)
     events: list[MemoryEvent] = field(default_factory=list)
     event_index: list[int] = field(default_factory=list)  # replay index at which each event happened
+    event_dicts: list[dict[str, Any]] = field(default_factory=list)  # the events as JSON, with that index
     rejected: list[str] = field(default_factory=list)
     trails: dict[str, list[tuple[int, float, float]]] = field(default_factory=dict)
     images: np.ndarray | None = None  # [N, H, W, 3] uint8, aligned with snapshots
@@ -91,12 +95,13 @@ class EpisodeReplay:
                 raise ReplayError(f"{name}: more than {MAX_REPLAY_FRAMES} frames; cut the episode")
             index = replay.n_frames
             snap = memory.snapshot_dict()
-            replay.snapshots.append(memory.snapshot_json())
+            replay.snapshots.append(_SNAPSHOT_JSON.dump_json(snap))  # = memory.snapshot_json(), built once
             replay.times.append(item.t)
             replay.frame_numbers.append(item.frame)
             replay.cameras.append(item.camera.model_dump(mode="json"))
             replay.events.extend(events)
             replay.event_index.extend([index] * len(events))
+            replay.event_dicts.extend({**e.model_dump(mode="json"), "index": index} for e in events)
             for obj in snap["objects"]:
                 x, y = float(obj["position"][0]), float(obj["position"][1])
                 prev = last_trail.get(obj["id"])
@@ -129,10 +134,7 @@ class EpisodeReplay:
             "t_end": self.times[-1],
             "camera": self.cameras[index],
             "image": image_url if self.images is not None else None,
-            "events": [
-                {**e.model_dump(mode="json"), "index": k}
-                for e, k in zip(self.events[:upto], self.event_index[:upto], strict=True)
-            ],
+            "events": self.event_dicts[:upto],
             "trails": trails,
             "rejected": self.rejected[:20],
             "n_rejected": len(self.rejected),
