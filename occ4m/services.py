@@ -1,0 +1,48 @@
+"""`occ4m serve SERVICE [ARGS]`: run one service of the loop (DESIGN.md, "The loop").
+
+Each service lives in its own distribution as `occ4m.<service>.service:main(argv) -> int`, so a host runs
+only what it installed: a GPU perception host has no ManiSkill, the memory host no torch. Every service
+takes the transport flags of `occ4m.transport` (`--mode --connect --listen --no-multicast --robot`), or
+the matching `OCC4M_*` environment variables, and declares `occ4m/<robot>/@alive/<service>` when ready.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+#: service -> (module, distribution that provides it)
+SERVICES: dict[str, tuple[str, str]] = {
+    "perception": ("occ4m.perception.service", "occ4m-perception[service]"),
+    "memory": ("occ4m.memory.service", "occ4m-memory[service]"),
+    "planner": ("occ4m.planner.service", "occ4m-planner[service]"),
+    "executor": ("occ4m.executor.service", "occ4m-executor[service]"),
+    "sim": ("occ4m.sim.service", "occ4m-sim[service]"),
+}
+
+
+def serve_main(argv: Sequence[str]) -> int:
+    args = list(argv)
+    if not args or args[0] in {"-h", "--help"}:
+        print("usage: occ4m serve {" + ",".join(SERVICES) + "} [ARGS]\n\n" + (__doc__ or "").strip())
+        return 0 if args else 2
+    name, rest = args[0], args[1:]
+    if name not in SERVICES:
+        print(f"occ4m serve: unknown service {name!r}; choose one of {', '.join(SERVICES)}", file=sys.stderr)
+        return 2
+    module_name, dist = SERVICES[name]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and (exc.name == module_name or module_name.startswith(exc.name + ".")):
+            print(
+                f"occ4m serve {name}: {module_name} is not installed here (pip install {dist})",
+                file=sys.stderr,
+            )
+            return 2
+        if exc.name in {"zenoh", "fastapi", "uvicorn"}:
+            print(f"occ4m serve {name}: {exc.name} is missing (pip install {dist})", file=sys.stderr)
+            return 2
+        raise
+    return int(module.main(rest) or 0)

@@ -1,0 +1,369 @@
+"""Zenoh transport: the one place that knows sessions, endpoints and key expressions (DESIGN.md, "Zenoh keys").
+
+Configuration comes from environment variables, overridden by command-line flags:
+
+| variable | flag | meaning | default |
+|---|---|---|---|
+| `OCC4M_ZENOH_MODE` | `--mode` | `peer`, `client` or `router` | `peer` |
+| `OCC4M_ZENOH_CONNECT` | `--connect` | endpoints to connect to, comma-separated (`tcp/10.0.0.2:7447`) | none |
+| `OCC4M_ZENOH_LISTEN` | `--listen` | endpoints to listen on, comma-separated | Zenoh's default |
+| `OCC4M_ZENOH_MULTICAST` | `--no-multicast` | multicast scouting on (`1`) or off (`0`); tests turn it off | on |
+| `OCC4M_ROBOT` | `--robot` | robot namespace, so several robots share one fabric | `robot0` |
+
+Every key is built by `Keys`, which mirrors DESIGN.md's key table row by row. Liveliness tokens live under
+`occ4m/<robot>/@alive/<service>`; `wait_alive` waits for them (the launcher and the tests never sleep).
+Loss-sensitive topics (detections, cue) are published with congestion control BLOCK: DROP was measured to
+lose 4-56 % of messages under load.
+
+`occ4m router [--listen tcp/127.0.0.1:7447]` runs a router: a Python session in router mode (no `zenohd`
+binary is needed), which also declares the liveliness token `@alive/router`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import threading
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from types import FrameType
+from typing import Any, Literal
+
+import zenoh
+
+log = logging.getLogger("occ4m.transport")
+
+Mode = Literal["peer", "client", "router"]
+MODES: tuple[Mode, ...] = ("peer", "client", "router")
+
+ENV_MODE = "OCC4M_ZENOH_MODE"
+ENV_CONNECT = "OCC4M_ZENOH_CONNECT"
+ENV_LISTEN = "OCC4M_ZENOH_LISTEN"
+ENV_MULTICAST = "OCC4M_ZENOH_MULTICAST"
+ENV_ROBOT = "OCC4M_ROBOT"
+
+DEFAULT_ROBOT = "robot0"
+#: Where `occ4m router` listens and where services in client mode look for it by default.
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+#: How long a client keeps trying to reach its router before giving up (the launcher starts them together).
+CONNECT_TIMEOUT_MS = 30_000
+
+#: Chunks that may not appear inside a robot or camera name (they would change the key's structure).
+_BAD_CHUNK = set("/*$?#@ ")
+
+
+def _split(text: str | None) -> tuple[str, ...]:
+    return tuple(p.strip() for p in (text or "").split(",") if p.strip())
+
+
+def _chunk(name: str, what: str) -> str:
+    if not name or _BAD_CHUNK & set(name):
+        raise ValueError(f"{what} {name!r} must be a non-empty key chunk without any of '/*$?#@ '")
+    return name
+
+
+@dataclass(frozen=True)
+class TransportConfig:
+    """How a process joins the Zenoh fabric."""
+
+    mode: Mode = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    multicast: bool = True
+    robot: str = DEFAULT_ROBOT
+    #: Extra Zenoh settings, path -> JSON value (`Config.insert_json5`), applied last.
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"zenoh mode {self.mode!r} is not one of {', '.join(MODES)}")
+        _chunk(self.robot, "robot namespace")
+
+    @classmethod
+    def from_env(cls, env: Mapping[str, str] | None = None) -> TransportConfig:
+        env = os.environ if env is None else env
+        multicast = env.get(ENV_MULTICAST, "1").strip().lower() not in {"0", "false", "no", "off"}
+        return cls(
+            mode=env.get(ENV_MODE, "peer").strip() or "peer",  # type: ignore[arg-type]
+            connect=_split(env.get(ENV_CONNECT)),
+            listen=_split(env.get(ENV_LISTEN)),
+            multicast=multicast,
+            robot=env.get(ENV_ROBOT, DEFAULT_ROBOT).strip() or DEFAULT_ROBOT,
+        )
+
+    @classmethod
+    def loopback(cls, port: int, *, mode: Mode = "client", robot: str = DEFAULT_ROBOT) -> TransportConfig:
+        """A test or single-machine setup: multicast off, joined through a router on 127.0.0.1:`port`."""
+        endpoint = f"tcp/127.0.0.1:{port}"
+        if mode == "router":
+            return cls(mode="router", listen=(endpoint,), multicast=False, robot=robot)
+        return cls(mode=mode, connect=(endpoint,), multicast=False, robot=robot)
+
+    def with_overrides(self, **changes: Any) -> TransportConfig:
+        return replace(self, **changes)
+
+    def env(self) -> dict[str, str]:
+        """The environment variables that reproduce this configuration in a child process."""
+        return {
+            ENV_MODE: self.mode,
+            ENV_CONNECT: ",".join(self.connect),
+            ENV_LISTEN: ",".join(self.listen),
+            ENV_MULTICAST: "1" if self.multicast else "0",
+            ENV_ROBOT: self.robot,
+        }
+
+    def zenoh_config(self) -> zenoh.Config:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+            if self.mode == "client":
+                # a client would otherwise give up at once when its router is not up yet
+                conf.insert_json5("connect/timeout_ms", json.dumps(CONNECT_TIMEOUT_MS))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if not self.multicast:
+            conf.insert_json5("scouting/multicast/enabled", "false")
+        for path, value in self.extra.items():
+            conf.insert_json5(path, json.dumps(value))
+        return conf
+
+    def open(self) -> zenoh.Session:
+        """A Zenoh session joined as configured (raises zenoh.ZError when it cannot join)."""
+        return zenoh.open(self.zenoh_config())
+
+    def keys(self) -> Keys:
+        return Keys(self.robot)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The transport flags every service, the router and the launcher accept (defaults: environment)."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--mode", choices=MODES, help=f"session mode (env {ENV_MODE}; default peer)")
+    group.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", help=f"connect to ENDPOINT (env {ENV_CONNECT})"
+    )
+    group.add_argument(
+        "--listen", action="append", metavar="ENDPOINT", help=f"listen on ENDPOINT (env {ENV_LISTEN})"
+    )
+    group.add_argument(
+        "--no-multicast",
+        action="store_true",
+        default=None,
+        help=f"turn multicast scouting off (env {ENV_MULTICAST}=0)",
+    )
+    group.add_argument("--robot", help=f"robot namespace (env {ENV_ROBOT}; default {DEFAULT_ROBOT})")
+
+
+def from_args(args: argparse.Namespace, env: Mapping[str, str] | None = None) -> TransportConfig:
+    """The environment's TransportConfig with the flags of `add_arguments` applied on top."""
+    cfg = TransportConfig.from_env(env)
+    changes: dict[str, Any] = {}
+    if getattr(args, "mode", None):
+        changes["mode"] = args.mode
+    if getattr(args, "connect", None):
+        changes["connect"] = tuple(e for arg in args.connect for e in _split(arg))
+    if getattr(args, "listen", None):
+        changes["listen"] = tuple(e for arg in args.listen for e in _split(arg))
+    if getattr(args, "no_multicast", None):
+        changes["multicast"] = False
+    if getattr(args, "robot", None):
+        changes["robot"] = args.robot
+    return cfg.with_overrides(**changes) if changes else cfg
+
+
+class Keys:
+    """Key expressions of one robot namespace; one method per row of DESIGN.md's key table."""
+
+    def __init__(self, robot: str = DEFAULT_ROBOT) -> None:
+        self.robot = _chunk(robot, "robot namespace")
+        self.root = f"occ4m/{self.robot}"
+
+    def camera_frame(self, camera: str = "*") -> str:
+        """`occ4m/<robot>/camera/<camera>/frame`: RGB frame + calibration + time (sim or camera driver)."""
+        if camera != "*":
+            _chunk(camera, "camera name")
+        return f"{self.root}/camera/{camera}/frame"
+
+    @property
+    def detections(self) -> str:
+        """`occ4m/<robot>/perception/detections`: DetectionFrame (perception)."""
+        return f"{self.root}/perception/detections"
+
+    @property
+    def snapshot(self) -> str:
+        """`occ4m/<robot>/memory/snapshot`: MemorySnapshot (memory)."""
+        return f"{self.root}/memory/snapshot"
+
+    @property
+    def events(self) -> str:
+        """`occ4m/<robot>/memory/events`: MemoryEvent (memory)."""
+        return f"{self.root}/memory/events"
+
+    @property
+    def history(self) -> str:
+        """`occ4m/<robot>/memory/history` (queryable): current MemorySnapshot on request (memory)."""
+        return f"{self.root}/memory/history"
+
+    @property
+    def plan(self) -> str:
+        """`occ4m/<robot>/planner/plan` (queryable): goal in, Plan out (planner)."""
+        return f"{self.root}/planner/plan"
+
+    @property
+    def cue(self) -> str:
+        """`occ4m/<robot>/executor/cue`: live Cue (executor)."""
+        return f"{self.root}/executor/cue"
+
+    def alive(self, service: str = "*") -> str:
+        """`occ4m/<robot>/@alive/<service>`: liveliness token (every service)."""
+        if service != "*":
+            _chunk(service, "service name")
+        return f"{self.root}/@alive/{service}"
+
+    def service_of(self, alive_key: str) -> str:
+        """The service named by a liveliness key (`occ4m/robot0/@alive/memory` -> `memory`)."""
+        return str(alive_key).rsplit("/", 1)[-1]
+
+
+# -- publishing ------------------------------------------------------------------------------------------
+
+
+def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher that never drops under load (congestion control BLOCK), for detections and cues."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def latest_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for state where only the newest value matters (snapshots): Zenoh's default DROP."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
+
+
+# -- liveliness --------------------------------------------------------------------------------------------
+
+
+def declare_alive(session: zenoh.Session, keys: Keys, service: str) -> zenoh.LivelinessToken:
+    """Announce `service` as ready; the token vanishes when the session closes or the process dies."""
+    return session.liveliness().declare_token(keys.alive(service))
+
+
+class AliveWatcher:
+    """The set of services whose liveliness token is currently declared in `keys`'s namespace."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys) -> None:
+        self.keys = keys
+        self._alive: set[str] = set()
+        self._cond = threading.Condition()
+        self._sub = session.liveliness().declare_subscriber(keys.alive("*"), self._on_sample, history=True)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        service = self.keys.service_of(str(sample.key_expr))
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(service)
+            else:
+                self._alive.discard(service)
+            self._cond.notify_all()
+
+    @property
+    def alive(self) -> set[str]:
+        with self._cond:
+            return set(self._alive)
+
+    def wait(self, services: Iterable[str], timeout: float | None = 30.0, *, gone: bool = False) -> bool:
+        """Block until every one of `services` is alive (or, with `gone`, none of them is)."""
+        want = set(services)
+        deadline = None if timeout is None else time.monotonic() + timeout
+
+        def done() -> bool:
+            return not (want & self._alive) if gone else want <= self._alive
+
+        with self._cond:
+            while not done():
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return False
+                self._cond.wait(left)
+            return True
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+    def __enter__(self) -> AliveWatcher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def wait_alive(session: zenoh.Session, keys: Keys, services: Iterable[str], timeout: float = 30.0) -> bool:
+    """Whether every one of `services` declared its liveliness token within `timeout` seconds."""
+    with AliveWatcher(session, keys) as watcher:
+        return watcher.wait(services, timeout)
+
+
+# -- running -----------------------------------------------------------------------------------------------
+
+
+def wait_for_signal(stop: threading.Event | None = None) -> int:
+    """Block the main thread until SIGINT or SIGTERM (or `stop` is set); returns the signal number or 0."""
+    stop = stop or threading.Event()
+    got: list[int] = []
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        got.append(signum)
+        stop.set()
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return got[0] if got else 0
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on `host` right now (for tests and local launches on loopback)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def configure_logging(verbose: bool = False) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+
+
+def router_main(argv: Sequence[str]) -> int:
+    """`occ4m router`: a Zenoh router on tcp/127.0.0.1:7447 unless told otherwise; stops on SIGINT/SIGTERM."""
+    parser = argparse.ArgumentParser(prog="occ4m router", description=router_main.__doc__)
+    add_arguments(parser)
+    args = parser.parse_args(list(argv))
+    cfg = from_args(args).with_overrides(mode="router")
+    if not cfg.listen:
+        cfg = cfg.with_overrides(listen=(DEFAULT_ROUTER,))
+    configure_logging()
+    try:
+        session = cfg.open()
+    except zenoh.ZError as exc:
+        log.error("cannot start the router on %s: %s", ", ".join(cfg.listen), exc)
+        return 1
+    token = declare_alive(session, cfg.keys(), "router")
+    log.info("router %s listening on %s (robot %s)", session.zid(), ", ".join(cfg.listen), cfg.robot)
+    try:
+        wait_for_signal()
+    finally:
+        token.undeclare()
+        session.close()
+    log.info("router stopped")
+    return 0

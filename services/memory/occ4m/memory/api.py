@@ -1,0 +1,95 @@
+"""The memory's HTTP façade (FastAPI): the JSON object history and its parts, read-only.
+
+    GET /history          the current MemorySnapshot (pre-serialised bytes: ~1.7 ms against ~21 ms
+                          through jsonable_encoder for 20 KB, DESIGN.md "This machine")
+    GET /objects/{id}     one ObjectRecord, 404 for an unknown id
+    GET /events?since=N   MemoryEvents with seq >= N, oldest first
+    GET /healthz          liveness and the counters of accepted and rejected inputs
+    GET /docs, /openapi.json
+
+`create_app(store)` builds the app around a `MemoryStore`; more routers can be passed in (or added later
+with `app.include_router`) — the store is at `app.state.store` and through the `get_store` dependency.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
+from fastapi.responses import Response
+
+from occ4m.memory.store import MemoryStore
+from occ4m.schemas import MemoryEvent, MemorySnapshot, ObjectRecord
+
+JSON = "application/json"
+
+
+def get_store(request: Request) -> MemoryStore:
+    """Dependency: the MemoryStore the app was built around."""
+    store: MemoryStore = request.app.state.store
+    return store
+
+
+Store = Annotated[MemoryStore, Depends(get_store)]
+
+router = APIRouter()
+
+
+@router.get(
+    "/history",
+    response_model=MemorySnapshot,
+    summary="The JSON object history (MemorySnapshot)",
+    responses={200: {"content": {JSON: {}}}},
+)
+def history(store: Store) -> Response:
+    return Response(content=store.snapshot_json(), media_type=JSON)
+
+
+@router.get(
+    "/objects/{track_id}",
+    response_model=ObjectRecord,
+    summary="One persistent track",
+    responses={404: {"description": "no track has this id"}},
+)
+def object_record(track_id: str, store: Store) -> Response:
+    body = store.object_json(track_id)
+    if body is None:
+        raise HTTPException(status_code=404, detail=f"no track with id {track_id!r}")
+    return Response(content=body, media_type=JSON)
+
+
+@router.get("/events", response_model=list[MemoryEvent], summary="Memory events since a sequence number")
+def events(
+    store: Store,
+    since: Annotated[int, Query(ge=0, description="first event sequence number wanted")] = 0,
+) -> list[MemoryEvent]:
+    return store.events_since(since)
+
+
+@router.get("/healthz", summary="Liveness and input counters")
+def healthz(store: Store) -> dict[str, Any]:
+    return {"status": "ok", **store.stats()}
+
+
+def create_app(
+    store: MemoryStore | None = None,
+    *,
+    routers: Iterable[APIRouter] = (),
+    on_startup: Iterable[Callable[[FastAPI], None]] = (),
+    title: str = "OCC4M memory",
+) -> FastAPI:
+    """The memory's FastAPI app around `store` (a fresh one if None), with `routers` included after the
+    memory's own; each `on_startup(app)` runs once the app exists (e.g. to register store hooks)."""
+    app = FastAPI(
+        title=title,
+        version="0.1.0",
+        description="The object-centric 4D memory's JSON object history (paper Section 2.2).",
+    )
+    app.state.store = store if store is not None else MemoryStore()
+    app.include_router(router)
+    for extra in routers:
+        app.include_router(extra)
+    for hook in on_startup:
+        hook(app)
+    return app

@@ -1,0 +1,142 @@
+"""The memory service: the store's input accounting, the HTTP façade on a real uvicorn server (httpx), and
+the Zenoh shell on loopback through a router, with multicast scouting off."""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from occ4m import transport
+from occ4m.memory.api import create_app
+from occ4m.memory.service import HttpServer, MemoryService
+from occ4m.memory.store import MemoryStore, Rejection, Update
+from occ4m.memory.tracker import Memory
+from occ4m.schemas import DetectionFrame, MemorySnapshot
+
+SHUFFLE = Path(__file__).resolve().parents[3] / "examples" / "shuffle.jsonl"
+
+
+def shuffle_lines() -> list[bytes]:
+    return [line.encode() for line in SHUFFLE.read_text().splitlines() if line.strip()]
+
+
+def replayed(lines: list[bytes]) -> bytes:
+    memory = Memory()
+    for line in lines:
+        memory.step(DetectionFrame.model_validate_json(line))
+    return memory.snapshot_json()
+
+
+@pytest.fixture
+def store() -> MemoryStore:
+    return MemoryStore()
+
+
+@pytest.fixture
+def http(store: MemoryStore) -> Iterator[httpx.Client]:
+    server = HttpServer(create_app(store), "127.0.0.1", 0)
+    server.start()
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{server.port}", timeout=10) as client:
+            yield client
+    finally:
+        server.stop()
+
+
+def test_store_counts_bad_inputs_and_leaves_the_memory_unchanged(store: MemoryStore) -> None:
+    lines = shuffle_lines()
+    assert isinstance(store.ingest(lines[1]), Update)
+    before = store.snapshot_json()
+    bad = [b"not json", b'{"t": 1.0}', json.dumps({**json.loads(lines[0]), "frame": -1}).encode(), lines[0]]
+    results = [store.ingest(b) for b in bad]
+    assert all(isinstance(r, Rejection) for r in results)
+    assert [r.reason for r in results if isinstance(r, Rejection)] == ["invalid"] * 3 + ["rejected"]
+    assert "time goes backwards" in results[-1].detail  # type: ignore[union-attr]
+    assert store.snapshot_json() == before
+    stats = store.stats()
+    assert stats["frames_accepted"] == 1 and stats["frames_rejected"] == 4
+    assert stats["rejected_by_reason"] == {"invalid": 3, "rejected": 1}
+
+
+def test_store_calls_update_hooks_in_order_and_survives_a_failing_hook(store: MemoryStore) -> None:
+    seen: list[int] = []
+    store.on_update.append(lambda u: seen.append(u.frame.frame))
+
+    def failing(update: Update) -> None:
+        raise RuntimeError(f"hook failed at frame {update.frame.frame}")
+
+    store.on_update.append(failing)
+    for line in shuffle_lines()[:5]:
+        store.ingest(line)
+    assert seen == [0, 1, 2, 3, 4]
+    assert store.hook_errors == 5
+
+
+def test_http_serves_history_objects_events_and_health(store: MemoryStore, http: httpx.Client) -> None:
+    assert http.get("/history").json() == {"t": None, "frame": None, "objects": []}
+    lines = shuffle_lines()
+    for line in lines:
+        store.ingest(line)
+    response = http.get("/history")
+    assert response.headers["content-type"] == "application/json"
+    assert response.content == replayed(lines)
+    snapshot = MemorySnapshot.model_validate_json(response.content)
+    first = snapshot.objects[0]
+    assert http.get(f"/objects/{first.id}").json() == first.model_dump(mode="json")
+    missing = http.get("/objects/obj-999")
+    assert missing.status_code == 404 and "obj-999" in missing.json()["detail"]
+    events = http.get("/events").json()
+    assert events and [e["seq"] for e in events] == list(range(len(events)))
+    assert [e["seq"] for e in http.get("/events", params={"since": 2}).json()] == list(range(2, len(events)))
+    assert http.get("/events", params={"since": -1}).status_code == 422
+    health = http.get("/healthz").json()
+    assert health["status"] == "ok" and health["frames_accepted"] == len(lines)
+    assert health["frames_rejected"] == 0 and health["tracks"] == len(snapshot.objects)
+    paths = http.get("/openapi.json").json()["paths"]
+    assert {"/history", "/objects/{track_id}", "/events", "/healthz"} <= set(paths)
+
+
+def test_memory_service_over_zenoh_matches_the_in_process_replay() -> None:
+    port = transport.free_port()
+    router = transport.TransportConfig.loopback(port, mode="router").open()
+    memory_session = transport.TransportConfig.loopback(port).open()
+    client = transport.TransportConfig.loopback(port).open()
+    keys = transport.Keys("robot7")
+    store = MemoryStore()
+    service = MemoryService(memory_session, keys, store)
+    lines = shuffle_lines()
+    snapshots: list[bytes] = []
+    events: list[dict[str, object]] = []
+    done = threading.Event()
+
+    def on_snapshot(sample: object) -> None:
+        snapshots.append(sample.payload.to_bytes())  # type: ignore[attr-defined]
+        if len(snapshots) == len(lines):
+            done.set()
+
+    try:
+        client.declare_subscriber(keys.snapshot, on_snapshot)
+        client.declare_subscriber(keys.events, lambda s: events.append(json.loads(s.payload.to_bytes())))
+        with transport.AliveWatcher(client, keys) as watcher:
+            service.declare_alive()
+            assert watcher.wait(["memory"], timeout=10)
+        publisher = transport.reliable_publisher(client, keys.detections)
+        publisher.put(b'{"t": "soon"}')  # rejected and counted, the service carries on
+        for line in lines:
+            publisher.put(line)
+        assert done.wait(20), f"got {len(snapshots)} of {len(lines)} snapshots"
+        expected = replayed(lines)
+        assert snapshots[-1] == expected
+        [reply] = list(client.get(keys.history))
+        assert reply.ok is not None and reply.ok.payload.to_bytes() == expected
+        assert [e["seq"] for e in events] == list(range(len(store.events_since(0))))
+        assert store.stats()["rejected_by_reason"] == {"invalid": 1}
+    finally:
+        service.close()
+        for session in (client, memory_session, router):
+            session.close()
