@@ -114,8 +114,12 @@ function resolveTarget(target, byId) {
 }
 
 function mapBounds(v) {
-  const xs = [], ys = [];
-  const add = (p) => { if (p) { xs.push(p[0]); ys.push(p[1]); } };
+  let nb = null; // [xmin, ymin, xmax, ymax] of what is drawn
+  const add = (p) => {
+    if (!p) return;
+    if (!nb) nb = [p[0], p[1], p[0], p[1]];
+    else nb = [Math.min(nb[0], p[0]), Math.min(nb[1], p[1]), Math.max(nb[2], p[0]), Math.max(nb[3], p[1])];
+  };
   for (const o of v.snapshot.objects || []) {
     add(o.position); add(o.inferred_position);
     for (const m of o.motion_events || []) add(m.pre_motion_position);
@@ -124,8 +128,7 @@ function mapBounds(v) {
   if (v.plan) for (const s of v.plan.steps) if (s.target && s.target.point) add(s.target.point);
   const key = v.replay ? "replay" : "live";
   let b = S.bounds[key];
-  if (xs.length) {
-    const nb = [Math.min(...xs), Math.min(...ys), Math.max(...xs), Math.max(...ys)];
+  if (nb) {
     b = b ? [Math.min(b[0], nb[0]), Math.min(b[1], nb[1]), Math.max(b[2], nb[2]), Math.max(b[3], nb[3])] : nb;
     S.bounds[key] = b;
   }
@@ -348,7 +351,7 @@ function drawEvents(v) {
   $("event-count").textContent = `${evs.length}`;
   const tl = $("timeline");
   tl.textContent = "";
-  const tEnd = Math.max(v.tEnd || 0, ...evs.map((e) => e.t), 1e-3);
+  const tEnd = evs.reduce((m, e) => Math.max(m, e.t), Math.max(v.tEnd || 0, 1e-3));
   const X = (t) => 6 + (t / tEnd) * 388;
   el("line", { x1: 6, y1: 30, x2: 394, y2: 30, stroke: "#c9cdd6" }, tl);
   const rows = { track_created: 6, motion_onset: 12, motion_end: 12, containment: 18, reappearance: 24 };
