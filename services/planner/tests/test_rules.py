@@ -148,6 +148,34 @@ def test_unknown_goal_names_the_llm_backends(scenes: Any) -> None:
         plan("   ", snapshot)
 
 
+@pytest.mark.parametrize(
+    "goal",
+    [
+        "Put the red cube next to the blue cube",
+        "Put the red cube to the left of the blue cube",
+        "place the red cube behind the blue cube",
+        "Put the red cube where the green cube was not",
+        "Don't put the red cube where the green cube was",
+        "Pick up every cube except the red cube",
+    ],
+)
+def test_relations_and_negations_are_refused_not_misread(scenes: Any, goal: str) -> None:
+    snapshot, _ = scenes.t1()
+    with pytest.raises(GoalNotUnderstood, match="--backend gemini"):
+        plan(goal, snapshot)
+
+
+def test_current_place_of_a_mover(scenes: Any, steps_of: Any) -> None:
+    snapshot, want = scenes.t3()
+    goal = "Pick up the cube that moved second and place it where the cube that moved first is now"
+    first = next(o for o in snapshot.objects if o.motion_events and o.id != want[0]["target"]["track_id"]
+                 and o.motion_events[0].start == min(m.motion_events[0].start for m in snapshot.objects
+                                                      if m.motion_events))  # fmt: skip
+    check(
+        goal, (snapshot, [want[0], {"skill": "place", "target": {"point": list(first.position)}}]), steps_of
+    )
+
+
 def test_missing_object_is_a_query_error(scenes: Any) -> None:
     snapshot, _ = scenes.t1()
     with pytest.raises(MemoryQueryError, match="yellow cube"):

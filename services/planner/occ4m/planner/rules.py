@@ -83,6 +83,13 @@ _SORT_RE = re.compile(
 _TURNED_RE = re.compile(
     r"\b(?:turned|turn|became|become|now|recolou?red|painted|changed|change)\s+(?:to\s+|into\s+|in\s+)?(?:all\s+)?(\w+)"
 )
+#: Goals the rules refuse rather than misread: negations, and places relative to an object (memory holds
+#: object poses, not free space around them).
+_NEGATION_RE = re.compile(r"\b(?:not|never|except|without|other\s+than|none)\b|n't\b")
+_RELATION_RE = re.compile(
+    r"\b(?:(?:to\s+the\s+)?(?:left|right)\s+(?:of|side\s+of)|next\s+to|beside|besides|near|nearby|behind|"
+    r"in\s+front\s+of|between|close\s+to|away\s+from|far\s+from|opposite)\b"
+)
 BIN_NOUNS = frozenset({"bin", "box", "tray", "basket", "crate", "bucket", "container"})
 
 
@@ -137,7 +144,6 @@ def _normalise(goal: str, vocab: Vocabulary) -> str:
     text = re.sub(r"\b(pick|lift|take|grab|get)\s+up\b", r"\1", text)
     text = re.sub(r"\bput\s+down\b", "put", text)
     text = re.sub(r"\b(on|in)\s+top\s+of\b", "over", text)
-    text = re.sub(r"\bnext\s+to\b", "at", text)
     text = re.sub(r"(\w)'s\b", r"\1 's", text)
     text = re.sub(r"[\"!?:]", " ", text)
     text = _TABLE_RE.sub(lambda m: f" @table_{m.group(1)} ", text)
@@ -492,6 +498,15 @@ def plan_rules(
     when the goal names tables)."""
     if not goal or not goal.strip():
         raise _not_understood(goal, "it is empty")
+    text = goal.lower().replace("’", "'")
+    if m := _NEGATION_RE.search(text):
+        raise _not_understood(
+            goal, f"it negates ({m.group(0).strip()!r}); the rules compile only positive goals"
+        )
+    if m := _RELATION_RE.search(text):
+        raise _not_understood(
+            goal, f"{m.group(0)!r} asks for a place relative to an object, which memory does not hold"
+        )
     nouns = BASE_NOUNS | {q.Phrase.parse(o.label).noun for o in snapshot.objects}
     given = {k: [float(x) for x in v] for k, v in (places or {}).items()}
     vocab = Vocabulary(nouns=frozenset(nouns), places=given)
