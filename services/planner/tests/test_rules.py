@@ -168,9 +168,7 @@ def test_relations_and_negations_are_refused_not_misread(scenes: Any, goal: str)
 def test_current_place_of_a_mover(scenes: Any, steps_of: Any) -> None:
     snapshot, want = scenes.t3()
     goal = "Pick up the cube that moved second and place it where the cube that moved first is now"
-    first = next(o for o in snapshot.objects if o.motion_events and o.id != want[0]["target"]["track_id"]
-                 and o.motion_events[0].start == min(m.motion_events[0].start for m in snapshot.objects
-                                                      if m.motion_events))  # fmt: skip
+    first = min((o for o in snapshot.objects if o.motion_events), key=lambda o: o.motion_events[0].start)
     check(
         goal, (snapshot, [want[0], {"skill": "place", "target": {"point": list(first.position)}}]), steps_of
     )
