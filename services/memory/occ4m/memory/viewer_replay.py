@@ -278,14 +278,15 @@ class ReplayLibrary:
         self._uploads = 0
 
     def catalogue(self) -> dict[str, Path]:
-        """name -> path of every stream (`*.jsonl`) and recording folder under the roots (one level deep)."""
+        """name -> path of every stream (`*.jsonl`) and recording folder under the roots (one level deep);
+        where two share a name, the first root wins."""
         found: dict[str, Path] = {}
         for root in self.roots:
             if root.is_file() and root.suffix == ".jsonl":
-                found[root.name] = root
+                found.setdefault(root.name, root)
                 continue
             if (root / "episode.json").is_file():
-                found[root.name] = root
+                found.setdefault(root.name, root)
                 continue
             if not root.is_dir():
                 continue
