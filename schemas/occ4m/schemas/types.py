@@ -11,8 +11,12 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Time = Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="seconds since the episode started")]
 
+#: Bound on a world coordinate, metres: a point 1,000 km away is a malformed message, and coordinates this
+#: far from float overflow keep every distance and constant-velocity prediction finite.
+MAX_COORDINATE_M = 1e6
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M, allow_inf_nan=False)]
 #: A world point [x, y, z] in metres (world frame, z up).
-Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3, description="[x, y, z] in metres")]
+Vec3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3, description="[x, y, z] in metres")]
 #: An image point [u, v] in pixels (u right, v down).
 Pixel = Annotated[list[Finite], Field(min_length=2, max_length=2, description="[u, v] in pixels")]
 

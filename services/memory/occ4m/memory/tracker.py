@@ -245,7 +245,9 @@ class Memory:
         dt = t - tb.last_seen[idx]
         consecutive = (tb.misses[idx] == 0) & (dt > 0)  # constant velocity from consecutive detections only
         velocity = np.zeros_like(p)
-        velocity[consecutive] = (p[consecutive] - previous[consecutive]) / dt[consecutive, None]
+        with np.errstate(over="ignore", invalid="ignore"):
+            velocity[consecutive] = (p[consecutive] - previous[consecutive]) / dt[consecutive, None]
+        velocity[~np.isfinite(velocity).all(axis=1)] = 0.0  # a subnormal dt gives no usable velocity
         reappeared = idx[(tb.misses[idx] > 0) | (tb.cover[idx] != NO_COVER)].tolist()
         tb.position[idx] = p
         tb.velocity[idx] = velocity
