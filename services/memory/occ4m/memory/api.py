@@ -5,7 +5,11 @@
     GET /objects/{id}     one ObjectRecord, 404 for an unknown id
     GET /events?since=N   MemoryEvents with seq >= N, oldest first
     GET /healthz          liveness and the counters of accepted and rejected inputs
+    POST /reset           start a new episode, optionally under a new MemoryConfig (needs the API token)
     GET /docs, /openapi.json
+
+Access control (`occ4m.memory.auth`): POST /reset needs `Authorization: Bearer $OCC4M_API_TOKEN` and answers
+401 without it; the read endpoints need it too when `OCC4M_API_PROTECT_READS=1`.
 
 `create_app(store)` builds the app around a `MemoryStore`; more routers can be passed in (or added later
 with `app.include_router`) — the store is at `app.state.store` and through the `get_store` dependency.
@@ -19,8 +23,9 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi.responses import Response
 
+from occ4m.memory.auth import TokenAuth
 from occ4m.memory.store import MemoryStore
-from occ4m.schemas import MemoryEvent, MemorySnapshot, ObjectRecord
+from occ4m.schemas import MemoryConfig, MemoryEvent, MemorySnapshot, ObjectRecord
 
 JSON = "application/json"
 
@@ -72,22 +77,42 @@ def healthz(store: Store) -> dict[str, Any]:
     return {"status": "ok", **store.stats()}
 
 
+#: Mutating endpoints; every route here depends on `TokenAuth.write` (see `create_app`).
+admin = APIRouter()
+
+
+@admin.post(
+    "/reset",
+    response_model=MemorySnapshot,
+    summary="Start a new episode: forget every track, optionally under a new MemoryConfig",
+    responses={401: {"description": "missing or wrong bearer token"}},
+)
+def reset(store: Store, config: MemoryConfig | None = None) -> Response:
+    store.reset(config)
+    return Response(content=store.snapshot_json(), media_type=JSON)
+
+
 def create_app(
     store: MemoryStore | None = None,
     *,
     routers: Iterable[APIRouter] = (),
     on_startup: Iterable[Callable[[FastAPI], None]] = (),
     title: str = "OCC4M memory",
+    auth: TokenAuth | None = None,
 ) -> FastAPI:
     """The memory's FastAPI app around `store` (a fresh one if None), with `routers` included after the
-    memory's own; each `on_startup(app)` runs once the app exists (e.g. to register store hooks)."""
+    memory's own; each `on_startup(app)` runs once the app exists (e.g. to register store hooks).
+    `auth` guards the endpoints (default: `TokenAuth.from_env()`, i.e. `OCC4M_API_TOKEN`)."""
+    auth = auth if auth is not None else TokenAuth.from_env()
     app = FastAPI(
         title=title,
         version="0.1.0",
         description="The object-centric 4D memory's JSON object history (paper Section 2.2).",
     )
     app.state.store = store if store is not None else MemoryStore()
-    app.include_router(router)
+    app.state.auth = auth
+    app.include_router(router, dependencies=[Depends(auth.read)])
+    app.include_router(admin, dependencies=[Depends(auth.write)])
     for extra in routers:
         app.include_router(extra)
     for hook in on_startup:
