@@ -243,6 +243,119 @@ def latest_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
 
 
+# -- camera frames ---------------------------------------------------------------------------------------
+#
+# A sample on `occ4m/<robot>/camera/<camera>/frame` carries the image as its payload and the `CameraFrame`
+# header (t, frame, calibration, encodings) as JSON in its attachment, so pixels are never base64-inflated:
+#
+#   encoding "rgb8": payload = height x width x 3 bytes, row-major, R G B (what the sim publishes: no codec)
+#   encoding "png":  payload = a PNG of the colour image (3 channels, RGB once decoded)
+#   depth_encoding "png16mm": a 16-bit single-channel PNG of depth in millimetres follows the colour bytes;
+#                    the header then carries the colour part's length in the extra field `color_bytes`.
+
+
+class FrameError(ValueError):
+    """A camera frame sample that cannot be decoded; the message says what is wrong."""
+
+
+def encode_frame(
+    rgb: Any,
+    camera: Mapping[str, Any] | Any,
+    t: float,
+    frame: int,
+    *,
+    encoding: Literal["rgb8", "png"] = "rgb8",
+    depth_mm: Any = None,
+) -> tuple[bytes, bytes]:
+    """(payload, attachment) of one camera frame; `camera` is a CameraInfo or its fields."""
+    import cv2
+    import numpy as np
+
+    from occ4m.schemas import CameraFrame, CameraInfo
+
+    info = camera if isinstance(camera, CameraInfo) else CameraInfo.model_validate(camera)
+    image = np.ascontiguousarray(rgb, dtype=np.uint8)
+    if image.shape != (info.height, info.width, 3):
+        raise FrameError(f"image of shape {image.shape} does not fit camera {info.width}x{info.height}x3")
+    if encoding == "rgb8":
+        color = image.tobytes()
+    else:
+        ok, buf = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        if not ok:
+            raise FrameError("PNG encoding failed")
+        color = buf.tobytes()
+    header = CameraFrame(
+        t=float(t),
+        frame=int(frame),
+        camera=info,
+        encoding=encoding,
+        depth_encoding="none" if depth_mm is None else "png16mm",
+    ).model_dump(mode="json")
+    payload = color
+    if depth_mm is not None:
+        ok, buf = cv2.imencode(".png", np.ascontiguousarray(depth_mm, dtype=np.uint16))
+        if not ok:
+            raise FrameError("depth PNG encoding failed")
+        header["color_bytes"] = len(color)
+        payload = color + buf.tobytes()
+    return payload, json.dumps(header, separators=(",", ":")).encode()
+
+
+def decode_header(attachment: bytes | None) -> Any:
+    """The `CameraFrame` header of a frame sample (validated), without touching the pixels."""
+    from pydantic import ValidationError
+
+    from occ4m.schemas import CameraFrame
+
+    if not attachment:
+        raise FrameError("camera frame without its CameraFrame header (the sample's attachment)")
+    try:
+        return CameraFrame.model_validate_json(attachment)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(x) for x in e['loc']) or '(header)'}: {e['msg']}" for e in exc.errors()[:5]
+        )
+        raise FrameError(f"invalid CameraFrame header: {problems}") from None
+
+
+def decode_frame(payload: bytes, attachment: bytes | None) -> tuple[Any, Any, Any]:
+    """(CameraFrame header, RGB uint8 [H, W, 3], depth uint16 [H, W] in mm or None) of a frame sample."""
+    import cv2
+    import numpy as np
+
+    header = decode_header(attachment)
+    w, h = header.camera.width, header.camera.height
+    color, depth_bytes = payload, b""
+    if header.depth_encoding == "png16mm":
+        extra = json.loads(attachment or b"{}").get("color_bytes")
+        if not isinstance(extra, int) or not 0 < extra < len(payload):
+            raise FrameError(
+                "a frame with depth needs `color_bytes`, the colour part's length, in its header"
+            )
+        color, depth_bytes = payload[:extra], payload[extra:]
+    if header.encoding == "rgb8":
+        if len(color) != w * h * 3:
+            raise FrameError(f"rgb8 payload of {len(color)} bytes, expected {w}x{h}x3 = {w * h * 3}")
+        rgb: Any = np.frombuffer(color, np.uint8).reshape(h, w, 3)
+    else:
+        bgr = cv2.imdecode(np.frombuffer(color, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise FrameError("payload is not a decodable PNG image")
+        if bgr.shape[:2] != (h, w):
+            raise FrameError(f"PNG is {bgr.shape[1]}x{bgr.shape[0]}, camera is {w}x{h}")
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    depth = None
+    if depth_bytes:
+        depth = cv2.imdecode(np.frombuffer(depth_bytes, np.uint8), cv2.IMREAD_UNCHANGED)
+        if depth is None or depth.shape != (h, w) or depth.dtype != np.uint16:
+            raise FrameError(f"depth is not a {w}x{h} 16-bit PNG")
+    return header, rgb, depth
+
+
+def publish_frame(publisher: zenoh.Publisher, payload: bytes, attachment: bytes) -> None:
+    publisher.put(payload, attachment=attachment)
+
+
 # -- liveliness --------------------------------------------------------------------------------------------
 
 

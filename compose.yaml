@@ -1,0 +1,122 @@
+# OCC4M services, one container each, joined through one Zenoh router (DESIGN.md, "The loop").
+#
+#   docker compose up            containers (each image installs only its own service's dependencies)
+#   occ4m up [--only a,b]        the same services as local processes, from each service's `x-local`
+#                                override (command, environment); they wait on liveliness tokens, not sleeps
+#
+# Variables (compose interpolation, also honoured by `occ4m up`): OCC4M_ROBOT, OCC4M_ROUTER_PORT,
+# OCC4M_MEMORY_PORT, OCC4M_EPISODE (a recorded episode for sim; else OCC4M_SIM_TASK / OCC4M_SIM_SEED are
+# recorded on first use), OCC4M_GOAL (executor: plan this goal once the episode has been observed).
+version: "3.8"
+
+x-fabric: &fabric
+  OCC4M_ROBOT: ${OCC4M_ROBOT:-robot0}
+  OCC4M_ZENOH_MODE: client
+  OCC4M_ZENOH_CONNECT: tcp/router:7447
+  OCC4M_ZENOH_MULTICAST: "0"
+
+x-local-fabric: &local-fabric
+  OCC4M_ROBOT: ${OCC4M_ROBOT:-robot0}
+  OCC4M_ZENOH_MODE: client
+  OCC4M_ZENOH_CONNECT: tcp/127.0.0.1:${OCC4M_ROUTER_PORT:-7447}
+  OCC4M_ZENOH_MULTICAST: "0"
+
+services:
+  router:
+    build:
+      context: .
+      dockerfile: Dockerfile.router
+    image: occ4m/router
+    command: ["occ4m", "router", "--listen", "tcp/0.0.0.0:7447"]
+    environment:
+      OCC4M_ROBOT: ${OCC4M_ROBOT:-robot0}
+      OCC4M_ZENOH_MULTICAST: "0"
+    ports:
+      - "7447:7447"
+    x-local:
+      command: ["occ4m", "router", "--listen", "tcp/127.0.0.1:${OCC4M_ROUTER_PORT:-7447}"]
+      environment:
+        OCC4M_ROBOT: ${OCC4M_ROBOT:-robot0}
+        OCC4M_ZENOH_MULTICAST: "0"
+
+  memory:
+    build:
+      context: .
+      dockerfile: services/memory/Dockerfile
+    image: occ4m/memory
+    command: ["occ4m", "serve", "memory"]
+    environment:
+      <<: *fabric
+      OCC4M_MEMORY_HOST: 0.0.0.0
+      OCC4M_MEMORY_PORT: "8765"
+    ports:
+      - "${OCC4M_MEMORY_PORT:-8765}:8765"
+    depends_on: [router]
+    x-local:
+      command: ["occ4m", "serve", "memory"]
+      environment:
+        <<: *local-fabric
+        OCC4M_MEMORY_HOST: 127.0.0.1
+        OCC4M_MEMORY_PORT: ${OCC4M_MEMORY_PORT:-8765}
+
+  perception:
+    build:
+      context: .
+      dockerfile: services/perception/Dockerfile
+    image: occ4m/perception
+    # a GPU host: add `--config sam3.json` and a device reservation; the default detector runs on CPU
+    command: ["occ4m", "serve", "perception", "--vocabulary", "${OCC4M_VOCABULARY:-red cube,green cube,blue cube}"]
+    environment:
+      <<: *fabric
+    depends_on: [router, memory]
+    x-local:
+      command: ["occ4m", "serve", "perception", "--vocabulary", "${OCC4M_VOCABULARY:-red cube,green cube,blue cube}"]
+      environment:
+        <<: *local-fabric
+
+  planner:
+    build:
+      context: .
+      dockerfile: services/planner/Dockerfile
+    image: occ4m/planner
+    command: ["occ4m", "serve", "planner"]
+    environment:
+      <<: *fabric
+    depends_on: [router, memory]
+    x-local:
+      command: ["occ4m", "serve", "planner"]
+      environment:
+        <<: *local-fabric
+
+  executor:
+    build:
+      context: .
+      dockerfile: services/executor/Dockerfile
+    image: occ4m/executor
+    command: ["occ4m", "serve", "executor", "--goal", "${OCC4M_GOAL:-}"]
+    environment:
+      <<: *fabric
+    depends_on: [router, memory, planner]
+    x-local:
+      command: ["occ4m", "serve", "executor", "--goal", "${OCC4M_GOAL:-}"]
+      environment:
+        <<: *local-fabric
+
+  sim:
+    build:
+      context: .
+      dockerfile: services/sim/Dockerfile
+    image: occ4m/sim
+    command: ["occ4m", "serve", "sim", "--episode", "${OCC4M_EPISODE:-}", "--task", "${OCC4M_SIM_TASK:-T1}", "--seed", "${OCC4M_SIM_SEED:-0}", "--cache", "/data/episodes"]
+    environment:
+      <<: *fabric
+    volumes:
+      - episodes:/data/episodes
+    depends_on: [router, perception, memory]
+    x-local:
+      command: ["occ4m", "serve", "sim", "--episode", "${OCC4M_EPISODE:-}", "--task", "${OCC4M_SIM_TASK:-T1}", "--seed", "${OCC4M_SIM_SEED:-0}"]
+      environment:
+        <<: *local-fabric
+
+volumes:
+  episodes:

@@ -1,0 +1,296 @@
+"""`occ4m up [--only memory,perception] [--file compose.yaml]`: run the services locally, without Docker.
+
+Reads compose.yaml, the same file Docker uses: each service's `environment` overlaid by its `x-local`
+override (`command`, `environment`), with compose's `${VAR}` / `${VAR:-default}` interpolation. Services
+start in dependency order (`depends_on`); after each start the launcher waits for that service's
+liveliness token `occ4m/<robot>/@alive/<service>` before starting the next, never a fixed sleep. `--only`
+starts the named services and what they depend on. On SIGINT or SIGTERM, or when a service exits on its
+own, every service is stopped in reverse order (SIGTERM, then SIGKILL after `--grace` seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+import zenoh
+
+from occ4m import transport
+
+log = logging.getLogger("occ4m.launch")
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_COMPOSE = ROOT / "compose.yaml"
+_VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?-)([^}]*))?\}|\$\$")
+
+
+def interpolate(text: str, env: Mapping[str, str]) -> str:
+    """Compose-style `${VAR}`, `${VAR:-default}` (empty counts as unset), `${VAR-default}`, `$$`."""
+
+    def sub(m: re.Match[str]) -> str:
+        if m.group(0) == "$$":
+            return "$"
+        name, op, default = m.group(1), m.group(2), m.group(3) or ""
+        value = env.get(name)
+        if op == ":-" and not value:
+            return default
+        if op == "-" and value is None:
+            return default
+        return value or ""
+
+    return _VAR.sub(sub, text)
+
+
+def _interpolated(value: Any, env: Mapping[str, str]) -> Any:
+    if isinstance(value, str):
+        return interpolate(value, env)
+    if isinstance(value, list):
+        return [_interpolated(v, env) for v in value]
+    if isinstance(value, dict):
+        return {k: _interpolated(v, env) for k, v in value.items()}
+    return value
+
+
+def _env_dict(value: Any, where: str) -> dict[str, str]:
+    if value is None:
+        return {}
+    if isinstance(value, dict):
+        return {str(k): "" if v is None else str(v) for k, v in value.items()}
+    if isinstance(value, list):
+        out = {}
+        for item in value:
+            k, _, v = str(item).partition("=")
+            out[k] = v
+        return out
+    raise ValueError(f"{where}: environment must be a mapping or a list of KEY=VALUE")
+
+
+@dataclass
+class LocalService:
+    """One service as `occ4m up` runs it."""
+
+    name: str
+    command: list[str]
+    environment: dict[str, str]
+    depends_on: list[str] = field(default_factory=list)
+
+
+def load_compose(
+    path: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = None
+) -> dict[str, LocalService]:
+    """The services of compose.yaml with their `x-local` overrides applied, in file order."""
+    env = os.environ if env is None else env
+    data = yaml.safe_load(path.read_text())
+    if not isinstance(data, dict) or not isinstance(data.get("services"), dict):
+        raise ValueError(f"{path}: no `services` mapping")
+    out: dict[str, LocalService] = {}
+    for name, spec in data["services"].items():
+        spec = _interpolated(spec or {}, env)
+        local = spec.get("x-local") or {}
+        command = local.get("command", spec.get("command"))
+        if isinstance(command, str):
+            command = command.split()
+        if not command:
+            raise ValueError(f"{path}: service {name!r} has no x-local command")
+        environment = _env_dict(spec.get("environment"), f"{name}.environment")
+        environment.update(_env_dict(local.get("environment"), f"{name}.x-local.environment"))
+        deps = spec.get("depends_on") or []
+        deps = list(deps) if isinstance(deps, list | dict) else [deps]
+        out[name] = LocalService(name, [str(c) for c in command], environment, [str(d) for d in deps])
+    for svc in out.values():
+        unknown = [d for d in svc.depends_on if d not in out]
+        if unknown:
+            raise ValueError(f"{path}: service {svc.name!r} depends on unknown {unknown}")
+    return out
+
+
+def start_order(services: Mapping[str, LocalService], only: Sequence[str] | None = None) -> list[str]:
+    """Dependencies first (file order among equals); with `only`, just those and what they need."""
+    wanted = list(services) if not only else list(only)
+    unknown = [s for s in wanted if s not in services]
+    if unknown:
+        raise ValueError(f"unknown services {unknown}; compose.yaml has {list(services)}")
+    order: list[str] = []
+    visiting: set[str] = set()
+
+    def visit(name: str) -> None:
+        if name in order:
+            return
+        if name in visiting:
+            raise ValueError(f"dependency cycle through {name!r}")
+        visiting.add(name)
+        for dep in services[name].depends_on:
+            visit(dep)
+        visiting.discard(name)
+        order.append(name)
+
+    for name in services:
+        if name in wanted or any(name in _closure(services, w) for w in wanted):
+            visit(name)
+    return order
+
+
+def _closure(services: Mapping[str, LocalService], name: str) -> set[str]:
+    seen: set[str] = set()
+    stack = list(services[name].depends_on)
+    while stack:
+        d = stack.pop()
+        if d not in seen:
+            seen.add(d)
+            stack.extend(services[d].depends_on)
+    return seen
+
+
+class ServiceProcess:
+    """A child process of one service, in its own process group so that stopping is ours to order."""
+
+    def __init__(self, service: LocalService, env: Mapping[str, str] | None = None) -> None:
+        self.service = service
+        command = list(service.command)
+        if command[0] == "occ4m":  # this interpreter's occ4m, whatever is on PATH
+            command = [sys.executable, "-m", "occ4m", *command[1:]]
+        full_env = dict(os.environ if env is None else env)
+        full_env.update(service.environment)
+        self.process = subprocess.Popen(command, env=full_env, cwd=ROOT, start_new_session=True)
+
+    @property
+    def name(self) -> str:
+        return self.service.name
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def stop(self, grace: float = 10.0) -> int:
+        if self.alive():
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                return self.process.wait(grace)
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop within %.0f s: killing it", self.name, grace)
+                self.process.kill()
+        return self.process.wait()
+
+
+class Launcher:
+    """Starts services in order, each once its dependencies' tokens are alive; stops them in reverse."""
+
+    def __init__(
+        self, services: Mapping[str, LocalService], order: Sequence[str], grace: float = 10.0
+    ) -> None:
+        self.services, self.order, self.grace = services, list(order), grace
+        self.running: list[ServiceProcess] = []
+        self.stop_event = threading.Event()
+        self._watcher: transport.AliveWatcher | None = None
+        self._session: zenoh.Session | None = None
+
+    def _fabric(self) -> transport.TransportConfig:
+        """How the launcher itself joins: like the services (the first one's environment)."""
+        env = dict(os.environ)
+        for name in self.order:
+            env.update(self.services[name].environment)
+            break
+        cfg = transport.TransportConfig.from_env(env)
+        return cfg.with_overrides(mode="client" if cfg.connect else "peer", listen=())
+
+    def up(self, timeout: float = 120.0) -> bool:
+        session = None
+        watcher = None
+        try:
+            for name in self.order:
+                if self.stop_event.is_set():
+                    return False
+                log.info("starting %s: %s", name, " ".join(self.services[name].command))
+                proc = ServiceProcess(self.services[name])
+                self.running.append(proc)
+                if watcher is None:
+                    session = self._fabric().open()
+                    watcher = transport.AliveWatcher(session, self._fabric().keys())
+                if not self._wait_ready(watcher, proc, timeout):
+                    return False
+                log.info("%s is alive", name)
+            return True
+        finally:
+            self._watcher, self._session = watcher, session
+
+    def _wait_ready(self, watcher: transport.AliveWatcher, proc: ServiceProcess, timeout: float) -> bool:
+        waited = 0.0
+        while waited < timeout:
+            if watcher.wait([proc.name], 0.5):
+                return True
+            waited += 0.5
+            if not proc.alive():
+                log.error("%s exited with status %s before it was ready", proc.name, proc.process.returncode)
+                return False
+            if self.stop_event.is_set():
+                return False
+        log.error("%s declared no liveliness token within %.0f s", proc.name, timeout)
+        return False
+
+    def watch(self) -> int:
+        """Until a stop signal or a service's exit; returns the exit status of the launcher."""
+        while not self.stop_event.wait(0.5):
+            for proc in self.running:
+                if not proc.alive():
+                    log.error("%s exited with status %s", proc.name, proc.process.returncode)
+                    return 1
+        return 0
+
+    def down(self) -> None:
+        if self._watcher is not None:
+            self._watcher.close()
+        if self._session is not None:
+            self._session.close()
+        for proc in reversed(self.running):
+            status = proc.stop(self.grace)
+            log.info("stopped %s (status %s)", proc.name, status)
+        self.running.clear()
+
+
+def main(argv: Sequence[str]) -> int:
+    parser = argparse.ArgumentParser(prog="occ4m up", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--only", help="comma-separated services (and what they depend on)")
+    parser.add_argument(
+        "--file", type=Path, default=DEFAULT_COMPOSE, help="compose file (default compose.yaml)"
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=180.0, help="seconds each service may take to come up"
+    )
+    parser.add_argument("--grace", type=float, default=10.0, help="seconds between SIGTERM and SIGKILL")
+    args = parser.parse_args(list(argv))
+    transport.configure_logging()
+    try:
+        services = load_compose(args.file)
+        order = start_order(services, [s for s in (args.only or "").split(",") if s] or None)
+    except (ValueError, OSError, yaml.YAMLError) as exc:
+        log.error("%s", exc)
+        return 2
+    launcher = Launcher(services, order, args.grace)
+
+    def on_signal(signum: int, _frame: object) -> None:
+        log.info("received %s: stopping", signal.Signals(signum).name)
+        launcher.stop_event.set()
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, on_signal)
+    status = 1
+    try:
+        if launcher.up(args.timeout):
+            log.info("up: %s", ", ".join(order))
+            print("occ4m up: " + ", ".join(order) + " alive", flush=True)
+            status = launcher.watch()
+        elif launcher.stop_event.is_set():
+            status = 0
+    finally:
+        launcher.down()
+    return status

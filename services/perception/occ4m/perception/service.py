@@ -1,0 +1,145 @@
+"""`occ4m serve perception`: the perception core wired to Zenoh keys.
+
+    subscribes   occ4m/<robot>/camera/<camera>/frame     image payload + CameraFrame header (transport.py)
+    publishes    occ4m/<robot>/perception/detections     one DetectionFrame per frame, congestion control BLOCK
+    liveliness   occ4m/<robot>/@alive/perception
+
+The vocabulary and object heights come from the config (`--config`), `--vocabulary`/`--heights`, or an
+episode's episode.json (`--episode`). A frame that cannot be decoded or perceived is logged and counted,
+never published, and never stops the service. Frames are handled in arrival order, one at a time, so the
+detections stream keeps the camera stream's order (the memory requires t never to decrease).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+from collections import Counter
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import zenoh
+
+from occ4m import transport
+from occ4m.perception.config import load_config
+from occ4m.perception.detector import ImageError
+from occ4m.perception.pipeline import Perception
+from occ4m.schemas import DetectionFrame
+
+log = logging.getLogger("occ4m.perception.service")
+
+
+class PerceptionService:
+    """Camera frames in, DetectionFrames out, over one Zenoh session."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: transport.Keys,
+        perception: Perception,
+        camera: str = "shoulder",
+    ) -> None:
+        self.session, self.keys, self.perception = session, keys, perception
+        self.accepted = 0
+        self.rejected: Counter[str] = Counter()
+        self.on_detections: list[Callable[[DetectionFrame], None]] = []
+        self._lock = threading.Lock()
+        self._publisher = transport.reliable_publisher(session, keys.detections)
+        self._subscriber = session.declare_subscriber(keys.camera_frame(camera), self._on_frame)
+        self._token: zenoh.LivelinessToken | None = None
+
+    def declare_alive(self) -> None:
+        self._token = transport.declare_alive(self.session, self.keys, "perception")
+
+    def _on_frame(self, sample: zenoh.Sample) -> None:
+        attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+        try:
+            header, rgb, depth = transport.decode_frame(sample.payload.to_bytes(), attachment)
+            with self._lock:
+                detections = self.perception.perceive_frame(rgb, header.camera, header.t, header.frame, depth)
+        except (transport.FrameError, ImageError) as exc:
+            self._reject("invalid_frame", str(exc))
+            return
+        except Exception as exc:  # a detector failure must not stop the stream
+            log.exception("perception failed on a frame")
+            self._reject("perception_error", f"{type(exc).__name__}: {exc}")
+            return
+        self._publisher.put(detections.model_dump_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
+        self.accepted += 1
+        for hook in list(self.on_detections):
+            hook(detections)
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejected[reason] += 1
+        log.warning("frame rejected (%s): %s", reason, detail)
+
+    def close(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+        self._subscriber.undeclare()
+        self._publisher.undeclare()
+
+
+def episode_vocabulary(path: Path) -> tuple[list[str], dict[str, float]]:
+    """Vocabulary and label -> object height of a recorded episode (its episode.json only)."""
+    folder = path.parent if path.name == "episode.json" else path
+    meta = json.loads((folder / "episode.json").read_text())
+    heights = {o["label"]: float(o["height_m"]) for o in meta["objects"]}
+    return list(meta["vocabulary"]), heights
+
+
+def build_perception(args: argparse.Namespace) -> Perception:
+    config = load_config(args.config)
+    vocabulary: list[str] | None = None
+    heights: dict[str, float] = {}
+    if args.episode is not None:
+        vocabulary, heights = episode_vocabulary(args.episode)
+    if args.vocabulary:
+        vocabulary = [p.strip() for arg in args.vocabulary for p in arg.split(",") if p.strip()]
+    if args.heights:
+        try:
+            heights.update({str(k): float(v) for k, v in json.loads(args.heights).items()})
+        except (ValueError, AttributeError) as exc:
+            raise ValueError(f"--heights must be a JSON object label -> metres: {exc}") from None
+    return Perception(config, vocabulary=vocabulary, object_heights=heights)
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="occ4m serve perception", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", type=Path, help="PerceptionConfig JSON (all keys optional)")
+    parser.add_argument("--episode", type=Path, help="take vocabulary and object heights from this episode")
+    parser.add_argument("--vocabulary", action="append", help="noun phrases, comma-separated")
+    parser.add_argument("--heights", help='object heights as JSON, e.g. {"red cube": 0.02}')
+    parser.add_argument("--camera", default="shoulder", help="camera to perceive (default shoulder)")
+    transport.add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def main(argv: Sequence[str]) -> int:
+    args = parse_args(argv)
+    transport.configure_logging()
+    try:
+        perception = build_perception(args)
+    except (ValueError, OSError) as exc:
+        log.error("%s", exc)
+        return 2
+    cfg = transport.from_args(args)
+    try:
+        session = cfg.open()
+    except zenoh.ZError as exc:
+        log.error("cannot join the Zenoh fabric (%s): %s", cfg.mode, exc)
+        return 1
+    service = PerceptionService(session, cfg.keys(), perception, args.camera)
+    service.declare_alive()
+    log.info(
+        "perception on %s (%d phrases)", cfg.keys().camera_frame(args.camera), len(perception.vocabulary)
+    )
+    try:
+        transport.wait_for_signal()
+    finally:
+        service.close()
+        session.close()
+    log.info("perception stopped after %d frames (%s rejected)", service.accepted, dict(service.rejected))
+    return 0
