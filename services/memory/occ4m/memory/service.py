@@ -26,6 +26,7 @@ from fastapi import FastAPI
 
 from occ4m import transport
 from occ4m.memory.api import create_app
+from occ4m.memory.journal import Journal, JournalError, attach
 from occ4m.memory.store import MemoryStore, Update
 from occ4m.memory.stream import load_config
 
@@ -33,6 +34,7 @@ log = logging.getLogger("occ4m.memory.service")
 
 ENV_PORT = "OCC4M_MEMORY_PORT"
 ENV_HOST = "OCC4M_MEMORY_HOST"
+ENV_JOURNAL = "OCC4M_MEMORY_JOURNAL"
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -126,6 +128,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         default=int(os.environ.get(ENV_PORT, DEFAULT_PORT)),
         help=f"HTTP port (env {ENV_PORT}; default {DEFAULT_PORT}); -1 runs without HTTP",
     )
+    parser.add_argument(
+        "--journal",
+        type=Path,
+        default=os.environ.get(ENV_JOURNAL) or None,
+        help=f"crash-safe memory: journal every accepted frame to this SQLite file and replay it at start "
+        f"(env {ENV_JOURNAL}; `occ4m.memory.journal`)",
+    )
     transport.add_arguments(parser)
     return parser.parse_args(list(argv))
 
@@ -140,6 +149,13 @@ def main(argv: Sequence[str], app_factory: Callable[[MemoryStore], FastAPI] = cr
         return 2
     cfg = transport.from_args(args)
     store = MemoryStore(config)
+    if args.journal is not None:
+        try:
+            replay = attach(store, Journal(args.journal))
+        except JournalError as exc:
+            log.error("%s", exc)
+            return 2
+        log.info("memory journal %s: %d frames replayed", args.journal, replay.frames)
     http = None
     if args.port >= 0:
         http = HttpServer(app_factory(store), args.host, args.port)
