@@ -139,7 +139,15 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     return parser.parse_args(list(argv))
 
 
-def main(argv: Sequence[str], app_factory: Callable[[MemoryStore], FastAPI] = create_app) -> int:
+def memory_app(store: MemoryStore) -> FastAPI:
+    """The memory's HTTP app with the live viewer at /viewer (`occ4m.memory.viewer`), fed by the store;
+    `OCC4M_VIEWER_REPLAY` names the folders whose episodes it offers for replay."""
+    from occ4m.memory.viewer import viewer_hook
+
+    return create_app(store, on_startup=[viewer_hook()])
+
+
+def main(argv: Sequence[str], app_factory: Callable[[MemoryStore], FastAPI] = memory_app) -> int:
     args = parse_args(argv)
     transport.configure_logging()
     try:
@@ -156,9 +164,10 @@ def main(argv: Sequence[str], app_factory: Callable[[MemoryStore], FastAPI] = cr
             log.error("%s", exc)
             return 2
         log.info("memory journal %s: %d frames replayed", args.journal, replay.frames)
-    http = None
+    http = app = None
     if args.port >= 0:
-        http = HttpServer(app_factory(store), args.host, args.port)
+        app = app_factory(store)
+        http = HttpServer(app, args.host, args.port)
         try:
             http.start()
         except (RuntimeError, TimeoutError) as exc:
@@ -173,6 +182,11 @@ def main(argv: Sequence[str], app_factory: Callable[[MemoryStore], FastAPI] = cr
             http.stop()
         return 1
     service = MemoryService(session, cfg.keys(), store)
+    hub = getattr(app.state, "viewer_hub", None) if app is not None else None
+    if hub is not None:  # the viewer shows camera frames and the executor's cue as well
+        from occ4m.memory.viewer import subscribe_zenoh
+
+        subscribe_zenoh(session, hub, cfg.keys().camera_frame(), cfg.keys().cue)
     service.declare_alive()
     log.info("memory serving %s", cfg.keys().root)
     try:

@@ -156,6 +156,16 @@ class ViewerHub:
         try:
             hdr = header if isinstance(header, CameraFrame) else self._parse(CameraFrame, header)
             cam = hdr.camera
+            if not isinstance(image, np.ndarray) and hdr.depth_encoding != "none":
+                # a depth image follows the colour bytes; the header's extra field `color_bytes` says where
+                if isinstance(header, CameraFrame):
+                    raw: Any = header.model_extra or {}
+                else:
+                    raw = header if isinstance(header, dict) else json.loads(header)
+                cut = raw.get("color_bytes") if isinstance(raw, dict) else None
+                if not isinstance(cut, int) or not 0 < cut <= len(image):
+                    raise ValueError("a frame with depth needs `color_bytes`, the colour part's length")
+                image = image[:cut]
             if isinstance(image, np.ndarray):
                 png = encode_png(image)
             elif hdr.encoding == "rgb8":
