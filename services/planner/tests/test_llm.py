@@ -58,6 +58,7 @@ def test_gemini_model_and_key_from_environment(
 ) -> None:
     snapshot, want = scenes.t1()
     monkeypatch.setenv("GEMINI_API_KEY", "env-key")
+    monkeypatch.setenv("GOOGLE_GENAI_USE_VERTEXAI", "true")  # ignored: the backend is the Gemini API
     monkeypatch.setenv("OCC4M_GEMINI_MODEL", "gemini-2.5-pro")
     monkeypatch.setenv("OCC4M_GEMINI_BASE_URL", model_server.url)
     model_server.answer(bodies.gemini(answer_text(want)))

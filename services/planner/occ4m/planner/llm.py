@@ -66,7 +66,8 @@ class GeminiModel:
             options = types.HttpOptions(
                 base_url=self.config.base_url, timeout=int(self.config.timeout_s * 1000)
             )
-            self._client = genai.Client(api_key=key, http_options=options)
+            # vertexai=False: the Gemini API, whatever GOOGLE_GENAI_USE_VERTEXAI says
+            self._client = genai.Client(vertexai=False, api_key=key, http_options=options)
         return self._client
 
     def generate(self, system: str, parts: Sequence[Part], schema: dict[str, Any] | None = None) -> str:
