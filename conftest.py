@@ -16,8 +16,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent
 TEST_TASKS = ["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"]
 TEST_SEEDS = [0, 1]
-#: sim modules that only read recordings: editing them must not invalidate the cache
-_NOT_RECORDED = {"oracle.py", "service.py"}  # service.py: replays recordings, records nothing itself
+#: sim modules that take no part in recording: editing them must not invalidate the cache
+_NOT_RECORDED = {"oracle.py", "motion.py", "service.py"}
 
 
 def _sim_source_hash() -> str:

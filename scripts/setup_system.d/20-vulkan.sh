@@ -42,7 +42,8 @@ elif [ -f /etc/apt/sources.list ]; then
 fi
 
 list=/etc/apt/sources.list.d/occ4m-backports.sources
-if ! grep -rqs "$backports" /etc/apt/sources.list /etc/apt/sources.list.d/; then
+# an enabled (not commented-out) entry for the backports suite, in either format
+if ! grep -rhsE "^[^#]*[[:space:]]${backports}([[:space:]]|$)" /etc/apt/sources.list /etc/apt/sources.list.d/ >/dev/null; then
   cat > "$list" <<SRC
 Types: deb
 URIs: $mirror
@@ -60,4 +61,8 @@ if command -v vulkaninfo >/dev/null 2>&1; then
   vulkaninfo --summary 2>/dev/null | grep -i devicename || true
 fi
 ls /usr/share/vulkan/icd.d/ 2>/dev/null || true
+if ! mesa_ok || ! ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1; then
+  echo "20-vulkan: mesa-vulkan-drivers >= ${want_major}.${want_minor} with the lavapipe ICD is still missing" >&2
+  exit 1
+fi
 echo "20-vulkan: mesa-vulkan-drivers $(dpkg-query -W -f='${Version}' mesa-vulkan-drivers)"

@@ -47,14 +47,19 @@ def parse_tasks(text: str) -> list[str]:
     return tasks
 
 
-def make_env(task: str, lowpoly: bool = True) -> Any:
-    """A ManiSkill env of the task (CPU simulation and rendering, one sub-scene)."""
+def make_env(task: str, lowpoly: bool = True, **kwargs: Any) -> Any:
+    """A ManiSkill env of the task (CPU simulation and rendering, one sub-scene). ``kwargs`` go to
+    ``gym.make`` over these defaults (e.g. ``render_mode="rgb_array"`` for the overview camera).
+
+    Control mode ``pd_joint_pos``: an action is 11 numbers, the absolute base joint targets (x, y, yaw in the
+    world frame), the seven Panda arm joint targets, and the gripper in [-1, 1] (1 open, -1 closed);
+    see ``occ4m.sim.motion`` for holding still and for mplib motion planning.
+    """
     import gymnasium as gym
 
     from occ4m.sim.envs import ENV_IDS
 
-    return gym.make(
-        ENV_IDS[task],
+    options: dict[str, Any] = dict(
         obs_mode="rgb+segmentation",
         sim_backend="cpu",
         render_backend="cpu",
@@ -62,6 +67,8 @@ def make_env(task: str, lowpoly: bool = True) -> Any:
         control_mode="pd_joint_pos",
         lowpoly=lowpoly,
     )
+    options.update(kwargs)
+    return gym.make(ENV_IDS[task], **options)
 
 
 def _to_numpy(x: Any) -> Any:

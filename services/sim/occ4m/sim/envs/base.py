@@ -303,7 +303,9 @@ class BaseTaskEnv(BaseEnv):
         b.build_static(name=name)
 
     def _park_pose(self, i: int) -> np.ndarray:
-        return np.array([PARK_ORIGIN[0] + 0.3 * i, PARK_ORIGIN[1], -TABLE_HEIGHT + 0.05])
+        """Where object i rests on the floor while it is not in the scene (far from every camera)."""
+        spec = list(self.specs.values())[i]
+        return np.array([PARK_ORIGIN[0] + 0.3 * i, PARK_ORIGIN[1], -TABLE_HEIGHT + spec.height_m])
 
     def _build_object(self, spec: ObjSpec, park: np.ndarray) -> Any:
         rgb = GREY if spec.color == "grey" else PALETTE[spec.color]
