@@ -431,13 +431,11 @@ def wait_for_signal(stop: threading.Event | None = None) -> int:
         got.append(signum)
         stop.set()
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        while not stop.wait(0.5):
-            pass
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+    # the handlers stay: a second signal during shutdown must not kill the process half-way
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, handler)
+    while not stop.wait(0.5):
+        pass
     return got[0] if got else 0
 
 

@@ -19,6 +19,7 @@ import threading
 from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from statistics import median
 
 import zenoh
 
@@ -82,12 +83,16 @@ class PerceptionService:
         self._publisher.undeclare()
 
 
-def episode_vocabulary(path: Path) -> tuple[list[str], dict[str, float]]:
-    """Vocabulary and label -> object height of a recorded episode (its episode.json only)."""
+def episode_setup(path: Path) -> tuple[list[str], dict[str, float], float]:
+    """Vocabulary, label -> object height (median per class) and support height of a recorded episode,
+    read from its episode.json alone (as `occ4m.perception.episodes.perception_for` uses them)."""
     folder = path.parent if path.name == "episode.json" else path
     meta = json.loads((folder / "episode.json").read_text())
-    heights = {o["label"]: float(o["height_m"]) for o in meta["objects"]}
-    return list(meta["vocabulary"]), heights
+    by_label: dict[str, list[float]] = {}
+    for obj in meta["objects"]:
+        by_label.setdefault(obj["label"], []).append(float(obj["height_m"]))
+    heights = {label: float(median(hs)) for label, hs in by_label.items()}
+    return list(meta["vocabulary"]), heights, float(meta.get("support_z", 0.0))
 
 
 def build_perception(args: argparse.Namespace) -> Perception:
@@ -95,7 +100,9 @@ def build_perception(args: argparse.Namespace) -> Perception:
     vocabulary: list[str] | None = None
     heights: dict[str, float] = {}
     if args.episode is not None:
-        vocabulary, heights = episode_vocabulary(args.episode)
+        vocabulary, heights, support_z = episode_setup(args.episode)
+        if "support_z" not in config.model_fields_set:
+            config = config.model_copy(update={"support_z": support_z})
     if args.vocabulary:
         vocabulary = [p.strip() for arg in args.vocabulary for p in arg.split(",") if p.strip()]
     if args.heights:
@@ -109,7 +116,11 @@ def build_perception(args: argparse.Namespace) -> Perception:
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="occ4m serve perception", description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", type=Path, help="PerceptionConfig JSON (all keys optional)")
-    parser.add_argument("--episode", type=Path, help="take vocabulary and object heights from this episode")
+    parser.add_argument(
+        "--episode",
+        type=lambda v: Path(v) if v else None,
+        help="take vocabulary and object heights from this episode",
+    )
     parser.add_argument("--vocabulary", action="append", help="noun phrases, comma-separated")
     parser.add_argument("--heights", help='object heights as JSON, e.g. {"red cube": 0.02}')
     parser.add_argument("--camera", default="shoulder", help="camera to perceive (default shoulder)")

@@ -13,6 +13,7 @@ Replaying a recording needs numpy and pydantic only.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import threading
 import time
@@ -143,13 +144,32 @@ def main(argv: Sequence[str]) -> int:
                 log.error("gave up waiting for %s (alive: %s)", waiting, sorted(watcher.alive))
                 stop.set()
                 return
+        consumed = threading.Event()
+        last = episode.num_frames - 1
+
+        def on_detections(sample: zenoh.Sample) -> None:
+            try:
+                if json.loads(sample.payload.to_bytes()).get("frame") == last:
+                    consumed.set()
+            except (ValueError, AttributeError):
+                pass
+
+        # a frame still queued when the session closes would be lost: with --exit, stay until perception
+        # has answered the last frame
+        drain = (
+            session.declare_subscriber(keys.detections, on_detections) if "perception" in waiting else None
+        )
         while not stop.is_set():
             n = player.play(args.rate, stop)
             log.info("published %d frames of %s", n, episode.path.name)
             if not args.loop:
                 break
         if args.exit:
+            if drain is not None and not consumed.wait(args.wait_timeout):
+                log.warning("perception did not answer the last frame within %.0f s", args.wait_timeout)
             stop.set()
+        if drain is not None:
+            drain.undeclare()
 
     worker = threading.Thread(target=run, name="occ4m-sim-player", daemon=True)
     worker.start()
