@@ -279,7 +279,7 @@ def test_camera_frames_and_cues_arrive_over_zenoh(viewer: Viewer) -> None:
             "step": 1, "skill": "pick", "target": {"track_id": "obj-2"}, "world_point": [0.0, 0.0, 0.02],
             "pixel": [120.0, 70.0], "in_view": True, "camera": "shoulder", "t": 0.5, "frame": 5, "seq": 3,
         }  # fmt: skip
-        frames = robot_side.declare_publisher(keys.camera_frame("shoulder"))
+        frames = transport.reliable_publisher(robot_side, keys.camera_frame("shoulder"))
         cues = transport.reliable_publisher(robot_side, keys.cue)
         assert wait_matching(frames) and wait_matching(cues)
         frames.put(rgb.tobytes(), attachment=header)
@@ -345,7 +345,7 @@ def test_memory_service_process_serves_the_viewer_fed_over_zenoh(episodes: Path)
             ok, depth = cv2.imencode(".png", np.full((224, 224), 700, np.uint16))
             header = {"t": 0.0, "frame": 0, "camera": camera, "encoding": "rgb8"}
             header |= {"depth_encoding": "png16mm", "color_bytes": rgb.nbytes}
-            frames = client.declare_publisher(keys.camera_frame("shoulder"))
+            frames = transport.reliable_publisher(client, keys.camera_frame("shoulder"))
             detections = transport.reliable_publisher(client, keys.detections)
             assert ok and wait_matching(frames) and wait_matching(detections)
             frames.put(rgb.tobytes() + depth.tobytes(), attachment=json.dumps(header))

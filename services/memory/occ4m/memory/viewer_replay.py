@@ -13,6 +13,7 @@ Plain Python and numpy: no HTTP here (`occ4m.memory.viewer` serves it).
 
 from __future__ import annotations
 
+import bisect
 import json
 import threading
 from collections import OrderedDict
@@ -61,7 +62,8 @@ class EpisodeReplay:
     event_index: list[int] = field(default_factory=list)  # replay index at which each event happened
     event_dicts: list[dict[str, Any]] = field(default_factory=list)  # the events as JSON, with that index
     rejected: list[str] = field(default_factory=list)
-    trails: dict[str, list[tuple[int, float, float]]] = field(default_factory=dict)
+    #: per track: the replay indices at which a trail point was added, and those points [x, y]
+    trails: dict[str, tuple[list[int], list[list[float]]]] = field(default_factory=dict)
     images: np.ndarray | None = None  # [N, H, W, 3] uint8, aligned with snapshots
     goal: str | None = None
 
@@ -106,7 +108,9 @@ class EpisodeReplay:
                 x, y = float(obj["position"][0]), float(obj["position"][1])
                 prev = last_trail.get(obj["id"])
                 if prev is None or np.hypot(x - prev[0], y - prev[1]) >= TRAIL_STEP_M:
-                    replay.trails.setdefault(obj["id"], []).append((index, round(x, 4), round(y, 4)))
+                    ks, pts = replay.trails.setdefault(obj["id"], ([], []))
+                    ks.append(index)
+                    pts.append([round(x, 4), round(y, 4)])
                     last_trail[obj["id"]] = (x, y)
         if not replay.snapshots:
             reasons = "; ".join(replay.rejected[:3]) or "it is empty"
@@ -118,12 +122,12 @@ class EpisodeReplay:
         pre-serialised): snapshot, the events so far, trails so far, camera, times."""
         if not 0 <= index < self.n_frames:
             raise IndexError(f"frame index {index} outside 0..{self.n_frames - 1}")
-        upto = int(np.searchsorted(np.asarray(self.event_index), index, side="right"))
-        trails = {
-            tid: [[x, y] for (k, x, y) in pts if k <= index]
-            for tid, pts in self.trails.items()
-            if pts and pts[0][0] <= index
-        }
+        upto = bisect.bisect_right(self.event_index, index)
+        trails = {}
+        for tid, (ks, pts) in self.trails.items():
+            n = bisect.bisect_right(ks, index)
+            if n:
+                trails[tid] = pts[:n]
         head = {
             "name": self.name,
             "source": self.source,
