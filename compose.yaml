@@ -58,6 +58,8 @@ services:
         <<: *local-fabric
         OCC4M_MEMORY_HOST: 127.0.0.1
         OCC4M_MEMORY_PORT: ${OCC4M_MEMORY_PORT:-8765}
+        # folders of recorded episodes the viewer (http://127.0.0.1:8765/viewer) offers for replay
+        OCC4M_VIEWER_REPLAY: ${OCC4M_VIEWER_REPLAY:-}
 
   perception:
     build:

@@ -276,9 +276,23 @@ def test_camera_frames_and_cues_arrive_over_zenoh(viewer: Viewer) -> None:
         rgb[50:90, 100:140] = (255, 0, 0)
         header = json.dumps({"t": 0.5, "frame": 5, "camera": camera, "encoding": "rgb8"})
         cue = {
-            "step": 1, "skill": "pick", "target": {"track_id": "obj-2"}, "world_point": [0.0, 0.0, 0.02],
-            "pixel": [120.0, 70.0], "in_view": True, "camera": "shoulder", "t": 0.5, "frame": 5, "seq": 3,
-        }  # fmt: skip
+            "step": 1,
+            "skill": "pick",
+            "target": {"track_id": "obj-2"},
+            "world_point": [0.0, 0.0, 0.02],
+            "pixel": [120.0, 70.0],
+            "in_view": True,
+            "camera": "shoulder",
+            "t": 0.5,
+            "frame": 5,
+            "seq": 3,
+            "plan": {
+                "steps": [
+                    {"skill": "navigate", "target": {"point": [0.1, 0.0, 0.0]}},
+                    {"skill": "pick", "target": {"track_id": "obj-2"}},
+                ]
+            },
+        }  # fmt: skip  -- a cue may carry its plan as an extra field
         frames = transport.reliable_publisher(robot_side, keys.camera_frame("shoulder"))
         cues = transport.reliable_publisher(robot_side, keys.cue)
         assert wait_matching(frames) and wait_matching(cues)
@@ -294,6 +308,7 @@ def test_camera_frames_and_cues_arrive_over_zenoh(viewer: Viewer) -> None:
         assert np.array_equal(decoded, rgb)
         state = viewer.http.get("/viewer/state").json()
         assert state["cue"]["pixel"] == [120.0, 70.0] and state["images"][0]["frame"] == 5
+        assert [step["skill"] for step in state["plan"]["steps"]] == ["navigate", "pick"]
     finally:
         for sub in subscribers:
             sub.undeclare()

@@ -105,6 +105,7 @@ class ViewerHub:
         self.last_error: str | None = None
         self._changed = threading.Condition()
         self._trails: dict[str, deque[tuple[float, float]]] = {}
+        self._plan_source = b""  # the last plan taken from a cue, as received
 
     # -- publishing (any thread) ---------------------------------------------------------------------------
 
@@ -197,7 +198,9 @@ class ViewerHub:
         return True
 
     def publish_cue(self, cue: Cue | dict[str, Any] | bytes | str) -> bool:
-        """The executor's live cue (target reprojected into the current view)."""
+        """The executor's live cue (target reprojected into the current view). A cue may carry the plan
+        it belongs to as an extra field `plan` (DESIGN.md: extra fields may be added); the viewer then
+        shows that plan."""
         try:
             c = cue if isinstance(cue, Cue) else self._parse(Cue, cue)
         except ValueError as exc:
@@ -207,6 +210,14 @@ class ViewerHub:
         with self._lock:
             self._cue = data
         self._broadcast(b"cue", data)
+        plan = (c.model_extra or {}).get("plan") if isinstance(cue, Cue) else _extra_field(cue, "plan")
+        if plan is not None:
+            plan_json = _json(plan)
+            with self._lock:
+                known = plan_json == self._plan_source
+            if not known and self.publish_plan(plan):
+                with self._lock:
+                    self._plan_source = plan_json
         return True
 
     def publish_plan(self, plan: Plan | dict[str, Any] | bytes | str | None) -> bool:
@@ -320,6 +331,15 @@ class ViewerHub:
         for loop, queue in subscribers:
             with contextlib.suppress(RuntimeError):  # the page's loop has closed
                 loop.call_soon_threadsafe(_put_newest, queue, message)
+
+
+def _extra_field(message: dict[str, Any] | bytes | str, name: str) -> Any:
+    if not isinstance(message, dict):
+        try:
+            message = json.loads(message)
+        except ValueError:
+            return None
+    return message.get(name) if isinstance(message, dict) else None
 
 
 def _sse(kind: bytes, data: bytes) -> bytes:
