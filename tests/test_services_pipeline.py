@@ -55,7 +55,7 @@ class Fabric:
 
     def close(self) -> list[int | None]:
         self.terminate()
-        codes = []
+        codes: list[int | None] = []
         for proc in self.processes:
             try:
                 codes.append(proc.wait(20))
