@@ -195,11 +195,12 @@ class Launcher:
         self._session: zenoh.Session | None = None
 
     def _fabric(self) -> transport.TransportConfig:
-        """How the launcher itself joins: like the services (the first one's environment)."""
+        """How the launcher itself joins: as the first service that connects somewhere does."""
         env = dict(os.environ)
         for name in self.order:
-            env.update(self.services[name].environment)
-            break
+            if self.services[name].environment.get(transport.ENV_CONNECT):
+                env.update(self.services[name].environment)
+                break
         cfg = transport.TransportConfig.from_env(env)
         return cfg.with_overrides(mode="client" if cfg.connect else "peer", listen=())
 

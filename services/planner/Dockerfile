@@ -1,0 +1,12 @@
+# occ4m-planner with its service extra (Zenoh); the rules backend is offline. Model backends read their
+# keys from the environment (see the planner's README section).
+# Build from the repository root: docker build -f services/planner/Dockerfile .
+FROM python:3.11-slim
+ENV PYTHONDONTWRITEBYTECODE=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+WORKDIR /src
+COPY schemas ./schemas
+COPY pyproject.toml ./
+COPY occ4m ./occ4m
+COPY services/planner ./services/planner
+RUN pip install ./schemas . './services/planner[service]'
+CMD ["occ4m", "serve", "planner"]

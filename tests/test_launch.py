@@ -1,0 +1,85 @@
+"""compose.yaml and `occ4m up`: the file validates with docker-compose (where installed), every service
+has its Dockerfile and its `x-local` override, and the launcher brings services up in dependency order,
+waiting on their liveliness tokens, and stops them all on SIGTERM."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import httpx
+import pytest
+import yaml
+
+from occ4m import launch, transport
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPOSE = ROOT / "compose.yaml"
+
+
+@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose is not installed")
+def test_compose_file_validates_with_docker_compose() -> None:
+    result = subprocess.run(
+        ["docker-compose", "-f", str(COMPOSE), "config", "-q"], capture_output=True, text=True, cwd=ROOT
+    )
+    assert result.returncode == 0, result.stderr
+
+
+def test_every_service_has_its_dockerfile_and_a_local_command() -> None:
+    data = yaml.safe_load(COMPOSE.read_text())
+    services = launch.load_compose(COMPOSE, env={})
+    assert set(services) == {"router", "memory", "perception", "planner", "executor", "sim"}
+    for name, spec in data["services"].items():
+        assert (ROOT / spec["build"]["context"] / spec["build"]["dockerfile"]).is_file(), name
+        assert services[name].command[0] == "occ4m"
+        if name != "router":
+            assert services[name].command[:3] == ["occ4m", "serve", name]
+            assert services[name].environment[transport.ENV_CONNECT] == "tcp/127.0.0.1:7447"
+
+
+def test_start_order_puts_dependencies_first_and_only_takes_what_is_needed() -> None:
+    services = launch.load_compose(COMPOSE, env={})
+    order = launch.start_order(services)
+    for name, svc in services.items():
+        assert all(order.index(dep) < order.index(name) for dep in svc.depends_on)
+    assert launch.start_order(services, ["perception"]) == ["router", "memory", "perception"]
+    with pytest.raises(ValueError, match="unknown services"):
+        launch.start_order(services, ["camera"])
+
+
+def test_interpolation_follows_compose() -> None:
+    env = {"A": "1", "E": ""}
+    assert launch.interpolate("${A}-${B:-2}-${E:-3}-${E-4}-$$", env) == "1-2-3--$"
+
+
+def test_occ4m_up_starts_services_in_order_and_stops_them_on_sigterm() -> None:
+    router_port, http_port = transport.free_port(), transport.free_port()
+    env = {
+        **os.environ,
+        "OCC4M_ROUTER_PORT": str(router_port),
+        "OCC4M_MEMORY_PORT": str(http_port),
+        "OCC4M_ROBOT": "robot-up",
+    }
+    up = subprocess.Popen(
+        [sys.executable, "-m", "occ4m", "up", "--only", "memory,perception"], env=env, cwd=ROOT
+    )
+    try:
+        cfg = transport.TransportConfig.loopback(router_port, robot="robot-up")
+        session = cfg.open()  # a client retries until the launcher's router listens
+        try:
+            with transport.AliveWatcher(session, cfg.keys()) as watcher:
+                assert watcher.wait(["router", "memory", "perception"], timeout=120), watcher.alive
+                health = httpx.get(f"http://127.0.0.1:{http_port}/healthz", timeout=10).json()
+                assert health["status"] == "ok"
+                up.send_signal(signal.SIGTERM)
+                assert watcher.wait(["memory", "perception"], timeout=60, gone=True)
+        finally:
+            session.close()
+        assert up.wait(60) == 0
+    finally:
+        if up.poll() is None:
+            up.kill()
