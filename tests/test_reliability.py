@@ -13,6 +13,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -249,7 +250,7 @@ class Cues:
     """Every cue the executor publishes, in arrival order."""
 
     def __init__(self, fabric: Fabric) -> None:
-        self.items: list[dict[str, object]] = []
+        self.items: list[dict[str, Any]] = []
         self._cond = threading.Condition()
         self._sub = fabric.session.declare_subscriber(fabric.keys.cue, self._on)
 
@@ -258,14 +259,14 @@ class Cues:
             self.items.append(json.loads(bytes(sample.payload.to_bytes())))
             self._cond.notify_all()
 
-    def wait_frame(self, frame: int, timeout: float = 60.0) -> list[dict[str, object]]:
+    def wait_frame(self, frame: int, timeout: float = 60.0) -> list[dict[str, Any]]:
         """Every cue so far, once the cue for camera frame `frame` arrived."""
         with self._cond:
             ok = self._cond.wait_for(lambda: any(c["frame"] == frame for c in self.items), timeout)
             assert ok, f"no cue for frame {frame} (last: {self.items[-1:]})"
             return list(self.items)
 
-    def wait_count(self, n: int, timeout: float = 60.0) -> list[dict[str, object]]:
+    def wait_count(self, n: int, timeout: float = 60.0) -> list[dict[str, Any]]:
         with self._cond:
             assert self._cond.wait_for(lambda: len(self.items) >= n, timeout), (
                 f"{len(self.items)} of {n} cues"
@@ -313,8 +314,8 @@ def test_services_reconnect_after_the_router_restarts_and_the_executor_resumes_i
     drive(fabric, frames[30:], snapshots)
     after = cues.wait_frame(59)[len(before) :]
     assert len(after) >= 25
-    assert {c["step"] for c in after} == {0} and {c["target"]["track_id"] for c in after} == {"obj-0"}  # type: ignore[index]
-    seqs = [c["seq"] for c in before + after]
+    assert {c["step"] for c in after} == {0} and {c["target"]["track_id"] for c in after} == {"obj-0"}
+    seqs = [int(str(c["seq"])) for c in before + after]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # the plan kept, its cue counter carried on
     assert fabric.history() == fold(frames)  # the memory's state survived the outage
 
@@ -339,7 +340,7 @@ def test_memory_restart_is_picked_up_by_the_executor_which_keeps_its_plan(fabric
     after = cues.wait_frame(59)[len(before) :]
     assert len(after) >= 25
     assert {c["step"] for c in after} == {0}
-    seqs = [c["seq"] for c in before + after]
+    seqs = [int(str(c["seq"])) for c in before + after]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     assert fabric.history() == fold(frames)
 
@@ -392,7 +393,7 @@ def test_soak_10000_frames_at_200_hz_bounded_memory_and_no_cue_lost(fabric, tmp_
     assert SOAK_FRAMES / done_s >= 100.0, f"{SOAK_FRAMES / done_s:.0f} Hz"
     # no cue lost: one cue per camera frame once the executor had a snapshot, seq without a gap
     got = cues.wait_count(1)
-    first_frame = int(got[0]["frame"])  # type: ignore[call-overload]
+    first_frame = int(got[0]["frame"])
     got = cues.wait_count(SOAK_FRAMES - first_frame)
     assert [c["seq"] for c in got] == list(range(len(got)))
     assert [c["frame"] for c in got] == list(range(first_frame, SOAK_FRAMES))

@@ -29,7 +29,11 @@ def _label(value: str) -> str:
 
 
 #: A semantic class such as "red cube": whitespace-normalised, never empty.
-Label = Annotated[str, Field(max_length=128), AfterValidator(_label)]
+#: The schema's pattern says "not blank" to JSON Schema users (Python's whitespace is Unicode's plus
+#: \x1c-\x1f); `_label` enforces it with a plainer message.
+Label = Annotated[
+    str, Field(max_length=128, json_schema_extra={"pattern": r"[^\s\x1c-\x1f]"}), AfterValidator(_label)
+]
 
 #: Messages arriving from other services: strict types (no "1.0" for 1.0), unknown fields ignored.
 MESSAGE = ConfigDict(strict=True, extra="ignore", frozen=False)
