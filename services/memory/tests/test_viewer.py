@@ -381,3 +381,37 @@ def test_memory_service_process_serves_the_viewer_fed_over_zenoh(episodes: Path)
         for session in (client, router):
             session.close()
     assert proc.returncode == 0, err.decode()[-2000:]
+
+
+@pytest.mark.sim
+def test_recorded_shuffle_replays_with_every_hidden_cube_inside_a_cover(recordings: Path) -> None:
+    """A recorded T4 episode (cubes covered, then the covers shuffled), replayed from its folder with
+    ground-truth detections: at the last frame each cube the recording says was covered is contained in a
+    cover, and every frame's camera image is served."""
+    from occ4m.sim.recording import list_episodes, load_episode
+
+    library = ReplayLibrary([recordings], detections="ground_truth")
+    app = create_app(MemoryStore(), on_startup=[viewer_hook(library)])
+    server = HttpServer(app, "127.0.0.1", 0)
+    server.start()
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{server.port}", timeout=30) as http:
+            offered = {e["name"] for e in http.get("/viewer/replay/episodes").json()}
+            for path in list_episodes(recordings, "T4"):
+                meta = load_episode(path).meta
+                assert path.name in offered
+                last = meta.num_frames - 1
+                data = http.get("/viewer/replay/frame", params={"name": path.name, "index": last}).json()
+                assert data["n_frames"] == meta.num_frames and data["source"] == "ground truth"
+                covered = {
+                    meta.objects[meta.object_index(e["object"])].label
+                    for e in meta.events
+                    if e["kind"] == "covered"
+                }
+                contained = {o["label"] for o in data["snapshot"]["objects"] if o["contained_in"]}
+                assert covered and contained == covered, (path.name, contained, covered)
+                covers = {o["id"] for o in data["snapshot"]["objects"] if o["label"] == "grey cover"}
+                assert {o["contained_in"] for o in data["snapshot"]["objects"] if o["contained_in"]} <= covers
+                assert http.get(data["image"]).headers["content-type"] == "image/png"
+    finally:
+        server.stop()
