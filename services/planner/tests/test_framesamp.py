@@ -235,12 +235,14 @@ def test_framesamp_openai_images_and_violation(model_server: Any, bodies: Any) -
 
 def last_seen(episode: Any, name: str) -> int:
     """The last frame in which the simulator saw an object (where a perfect model would point)."""
+    if name not in [o.name for o in episode.meta.objects]:  # a fixture (T6 bins): fixed, in every frame
+        return int(episode.num_frames - 1)
     seen = np.flatnonzero(episode.frames["object_visible"][:, episode.meta.object_index(name)])
     return int(seen[-1])
 
 
 @pytest.mark.sim
-@pytest.mark.parametrize("task", ["T1", "T1c", "T2", "T4", "T5"])
+@pytest.mark.parametrize("task", ["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"])
 def test_framesamp_on_recordings(recordings: Path, task: str, model_server: Any, bodies: Any) -> None:
     """An answer that points exactly at the ground truth in the constrained frames comes back as the ground
     truth world points: the frame's own calibration and the target height are used."""
