@@ -9,6 +9,7 @@ Configuration comes from environment variables, overridden by command-line flags
 | `OCC4M_ZENOH_LISTEN` | `--listen` | endpoints to listen on, comma-separated | Zenoh's default |
 | `OCC4M_ZENOH_MULTICAST` | `--no-multicast` | multicast scouting on (`1`) or off (`0`); tests turn it off | on |
 | `OCC4M_ROBOT` | `--robot` | robot namespace, so several robots share one fabric | `robot0` |
+| `OCC4M_ZENOH_CONFIG` | `--zenoh-config` | a Zenoh JSON5 config file applied first (TLS, authentication, access control: `deploy/zenoh/`) | none |
 
 Every key is built by `Keys`, which mirrors DESIGN.md's key table row by row. Liveliness tokens live under
 `occ4m/<robot>/@alive/<service>`; `wait_alive` waits for them (the launcher and the tests never sleep).
@@ -45,6 +46,7 @@ ENV_CONNECT = "OCC4M_ZENOH_CONNECT"
 ENV_LISTEN = "OCC4M_ZENOH_LISTEN"
 ENV_MULTICAST = "OCC4M_ZENOH_MULTICAST"
 ENV_ROBOT = "OCC4M_ROBOT"
+ENV_CONFIG = "OCC4M_ZENOH_CONFIG"
 
 DEFAULT_ROBOT = "robot0"
 #: Where `occ4m router` listens and where services in client mode look for it by default.
@@ -77,6 +79,8 @@ class TransportConfig:
     robot: str = DEFAULT_ROBOT
     #: Extra Zenoh settings, path -> JSON value (`Config.insert_json5`), applied last.
     extra: Mapping[str, Any] = field(default_factory=dict)
+    #: A Zenoh JSON5 config file loaded first (TLS, user/password, access control); the fields above win.
+    config_file: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -93,6 +97,7 @@ class TransportConfig:
             listen=_split(env.get(ENV_LISTEN)),
             multicast=multicast,
             robot=env.get(ENV_ROBOT, DEFAULT_ROBOT).strip() or DEFAULT_ROBOT,
+            config_file=env.get(ENV_CONFIG, "").strip() or None,
         )
 
     @classmethod
@@ -114,10 +119,11 @@ class TransportConfig:
             ENV_LISTEN: ",".join(self.listen),
             ENV_MULTICAST: "1" if self.multicast else "0",
             ENV_ROBOT: self.robot,
+            ENV_CONFIG: self.config_file or "",
         }
 
     def zenoh_config(self) -> zenoh.Config:
-        conf = zenoh.Config()
+        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
@@ -157,6 +163,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"turn multicast scouting off (env {ENV_MULTICAST}=0)",
     )
     group.add_argument("--robot", help=f"robot namespace (env {ENV_ROBOT}; default {DEFAULT_ROBOT})")
+    group.add_argument(
+        "--zenoh-config", metavar="FILE", help=f"Zenoh JSON5 config applied first (env {ENV_CONFIG})"
+    )
 
 
 def from_args(args: argparse.Namespace, env: Mapping[str, str] | None = None) -> TransportConfig:
@@ -171,6 +180,8 @@ def from_args(args: argparse.Namespace, env: Mapping[str, str] | None = None) ->
         changes["listen"] = tuple(e for arg in args.listen for e in _split(arg))
     if getattr(args, "no_multicast", None):
         changes["multicast"] = False
+    if getattr(args, "zenoh_config", None):
+        changes["config_file"] = args.zenoh_config
     if getattr(args, "robot", None):
         changes["robot"] = args.robot
     return cfg.with_overrides(**changes) if changes else cfg
