@@ -185,6 +185,71 @@ def _top_centre(part: NDArray[np.uint8], v: NDArray[np.uint8]) -> tuple[float, f
     return float(xs.mean()), float(ys.mean())
 
 
+#: A top face is convex: a top region less solid than this is two tops touching at a corner.
+TOP_SOLIDITY = 0.9
+#: Distance-transform levels (fractions of the peak) tried for the cores of two touching tops.
+TOP_SPLIT_LEVELS = (0.7, 0.6, 0.5, 0.4, 0.3)
+
+
+def _split_top(region: NDArray[np.bool_], smallest: float) -> list[NDArray[np.bool_]]:
+    """Two top faces touching at a corner (one tone region, not convex) -> the two tops; else [].
+
+    The region is closed and its holes filled first (a cover's handle recess is a notch in its top), so
+    that a single top is convex: the level sets of a convex shape's distance transform are connected, so
+    it is never cut."""
+    mask = region.astype(np.uint8)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    closed = np.asarray(cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel), dtype=np.uint8)
+    contours, _ = cv2.findContours(closed, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if len(contours) != 1:
+        return []
+    filled = np.zeros_like(closed)
+    cv2.drawContours(filled, contours, -1, (1,), thickness=cv2.FILLED)
+    # a recess in each top (a cover's handle): as many tops as recesses, split between them. A recess is
+    # at least 2 px deep; the closing also fills 1 px slivers along a rasterised edge, which are not.
+    recess = ((filled > 0) & ~region).astype(np.uint8)
+    n, recesses, _, centroids = cv2.connectedComponentsWithStats(recess, connectivity=8)
+    depth = cv2.distanceTransform(np.pad(recess, 1), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    centres = [centroids[k] for k in range(1, n) if float(depth[recesses == k].max()) >= 2.0]
+    if len(centres) >= 2:
+        ys, xs = np.nonzero(region)
+        d = np.stack([np.hypot(xs - cx, ys - cy) for cx, cy in centres])
+        owner = np.argmin(d, axis=0)
+        parts = []
+        for c in range(len(centres)):
+            part = np.zeros_like(region)
+            part[ys[owner == c], xs[owner == c]] = True
+            parts.append(part)
+        if min(np.count_nonzero(p) for p in parts) >= max(
+            smallest, 0.5 * np.count_nonzero(region) / len(parts)
+        ):
+            return parts
+    hull = float(cv2.contourArea(cv2.convexHull(contours[0])))
+    area = float(np.count_nonzero(filled))
+    if hull <= 0 or area / hull >= TOP_SOLIDITY:
+        return []
+    dist = cv2.distanceTransform(filled, cv2.DIST_L2, 5)
+    peak = float(dist.max())
+    for level in TOP_SPLIT_LEVELS:
+        n, cores = cv2.connectedComponents((dist >= level * peak).astype(np.uint8), connectivity=8)
+        if n == 3:  # background + exactly two cores
+            break
+    else:
+        return []
+    # every top pixel to its nearest core
+    _, nearest = cv2.distanceTransformWithLabels(
+        (cores == 0).astype(np.uint8), cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    core_of = np.zeros(int(nearest.max()) + 1, dtype=np.int32)
+    ys, xs = np.nonzero(cores)
+    core_of[nearest[ys, xs]] = cores[ys, xs]
+    owner = core_of[nearest]
+    parts = [region & (owner == c) for c in (1, 2)]
+    if min(np.count_nonzero(p) for p in parts) < max(smallest, 0.25 * np.count_nonzero(region)):
+        return []
+    return parts
+
+
 def _split_tops(
     component: NDArray[np.uint8], v: NDArray[np.uint8], min_area: float
 ) -> list[NDArray[np.uint8]]:
@@ -202,12 +267,17 @@ def _split_tops(
     top = (inside & (np.abs(v.astype(np.int16) - tone) <= 4)).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(top, connectivity=4)
     smallest = max(0.25 * min_area, 0.05 * values.size)
-    keep = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= smallest]
-    if len(keep) < 2:
+    tops: list[NDArray[np.bool_]] = []
+    for k in range(1, n):
+        if stats[k, cv2.CC_STAT_AREA] >= smallest:
+            region = labels == k
+            tops += _split_top(region, smallest) or [region]
+    if len(tops) < 2:
         return []
     seeds = np.zeros(labels.shape, dtype=np.int32)
-    for j, k in enumerate(keep, start=1):
-        seeds[labels == k] = j
+    for j, region in enumerate(tops, start=1):
+        seeds[region] = j
+    keep = tops
     # forward fill each column downward with the last seed label seen above
     rows = np.arange(seeds.shape[0])[:, None]
     last = np.maximum.accumulate(np.where(seeds > 0, rows, -1), axis=0)

@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -63,16 +62,22 @@ class ImagePrep:
         )
 
     def __call__(self, rgb: RGBImage) -> torch.Tensor:
-        """HxWx3 uint8 -> (1, 3, height, width) float32, as Sam3ImageProcessor (bilinear resize)."""
-        h, w = rgb.shape[:2]
-        shrink = self.height < h or self.width < w
-        interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR  # AREA ~ torchvision's antialiasing
-        img = cv2.resize(rgb, (self.width, self.height), interpolation=interp).astype(np.float32)
+        """HxWx3 uint8 -> (1, 3, height, width) float32, as Sam3ImageProcessor: an antialiased bilinear
+        resize of the uint8 image (what torchvision's `resize` runs for a uint8 tensor), then rescale and
+        normalise in float32."""
+        img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
+        if img.shape[-2:] != (self.height, self.width):
+            img = F.interpolate(
+                img, size=(self.height, self.width), mode="bilinear", align_corners=False, antialias=True
+            )
+        x = img.float()
         if self.do_rescale:
-            img *= np.float32(self.rescale_factor)
+            x = x * self.rescale_factor
         if self.do_normalize:
-            img = (img - np.asarray(self.image_mean, np.float32)) / np.asarray(self.image_std, np.float32)
-        return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))[None]
+            mean = torch.tensor(self.image_mean, dtype=torch.float32).view(1, 3, 1, 1)
+            std = torch.tensor(self.image_std, dtype=torch.float32).view(1, 3, 1, 1)
+            x = (x - mean) / std
+        return x.contiguous()
 
 
 def _triple(value: Any) -> tuple[float, float, float]:
