@@ -154,36 +154,38 @@ def free_offset(env, episode, name: str, distance: float = 0.2) -> np.ndarray:
     return best
 
 
-def test_track_bound_cue_follows_an_object_moved_after_the_plan_and_the_pick_succeeds_there(
-    env, recordings, monkeypatch
-):
-    import occ4m.planner
-    import occ4m.planner.core
+def perturbed_pick(env, recordings, config=None):
+    """T1 seed 0 with the ground-truth plan; the red cube slides 20 cm once the pick's first arm path is
+    planned. Runs the pick and returns (executor, plan, cues of the pick, true position before, offset)."""
     from occ4m.executor.core import Executor
     from occ4m.executor.episode import ground_truth_plan
 
     episode, perception, memory = start(env, recordings, 0)
     plan = ground_truth_plan(episode, memory.snapshot())
     assert plan.steps[0].skill == "pick" and plan.steps[0].target.track_id
+    before = true_position(env, "red_cube")
+    offset = free_offset(env, episode, "red_cube")
+    mover = MoveObject("red_cube", offset)
+    ex = Executor(env, plan, memory, perception, config=config, on_step=mover)
+    cues = list(ex.run_step(0, plan.steps[0]))
+    assert mover.done
+    return ex, plan, cues, before, offset
+
+
+def test_track_bound_cue_follows_an_object_moved_after_the_plan_and_the_pick_succeeds_there(
+    env, recordings, monkeypatch
+):
+    import occ4m.planner
+    import occ4m.planner.core
 
     def no_planner(*args, **kwargs):
         raise AssertionError("the planner must not be called during execution")
 
     monkeypatch.setattr(occ4m.planner, "plan", no_planner)
     monkeypatch.setattr(occ4m.planner.core, "plan", no_planner)
-    before = true_position(env, "red_cube")
-    offset = free_offset(env, episode, "red_cube")
-    mover = MoveObject("red_cube", offset)
-    ex = Executor(env, plan, memory, perception, on_step=mover)
-    gen = ex.run()
-    cues = []
-    for cue in gen:
-        cues.append(cue)
-        if ex.step_results:  # the pick is over: stop before the place
-            break
-    gen.close()
+    ex, plan, cues, before, offset = perturbed_pick(env, recordings)
     pick = ex.step_results[0]
-    assert mover.done and pick.skill == "pick" and pick.ok, pick
+    assert pick.skill == "pick" and pick.ok, pick
     assert env.unwrapped.agent.is_grasping(env.unwrapped.actors["red_cube"]).item()
     new_place = before + offset
     tcp = env.unwrapped.agent.tcp.pose.p[0].cpu().numpy()
@@ -194,6 +196,24 @@ def test_track_bound_cue_follows_an_object_moved_after_the_plan_and_the_pick_suc
     assert min(np.linalg.norm(m[:2] - new_place[:2]) for m in moved) < 0.02
     assert pick.cue_updates >= 3 and pick.replans >= 1
     print(f"perturbation: {pick.cue_updates} cue updates, {pick.replans} arm re-plans, {len(cues)} cues")
+    # and the task still succeeds: the place goes to the historical place, as planned
+    for _ in ex.run_step(1, plan.steps[1]):
+        pass
+    result = ex.result()
+    assert result.success, result.evaluation
+
+
+def test_without_re_grounding_the_perturbed_pick_misses(env, recordings):
+    """The contrast: a cue frozen at the planned place (no chunk-boundary re-grounding) grasps nothing."""
+    import math
+
+    from occ4m.executor.core import ExecutorConfig
+
+    ex, _, cues, before, _ = perturbed_pick(env, recordings, ExecutorConfig(chunk_s=math.inf))
+    pick = ex.step_results[0]
+    assert not pick.ok and pick.replans == 0 and pick.cue_updates == 1
+    assert not env.unwrapped.agent.is_grasping(env.unwrapped.actors["red_cube"]).item()
+    assert all(np.linalg.norm(np.array(c.world_point)[:2] - before[:2]) < 0.02 for c in cues)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
