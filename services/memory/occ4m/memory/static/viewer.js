@@ -327,7 +327,8 @@ function drawCamera(v) {
 function drawPlan(v) {
   const ol = $("plan");
   ol.textContent = "";
-  $("plan-goal").textContent = v.goal ? `goal: ${v.goal}` : "";
+  const bound = v.replay && v.plan ? " · the live plan, bound to this replayed memory" : "";
+  $("plan-goal").textContent = (v.goal ? `goal: ${v.goal}` : "") + bound;
   if (!v.plan) {
     html("li", { class: "empty" }, "no plan yet", ol);
     return;
