@@ -49,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--detector", default="offline", help="perception detector: offline (default) or sam3")
     ap.add_argument("--framesamp-backend", help="VLM backend of the FrameSamp baseline (gemini, openai)")
     ap.add_argument("--framesamp-k", type=int, default=32, help="FrameSamp frame budget K")
+    ap.add_argument("--block", type=int, default=5, help="seeds recorded and evaluated together")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     return ap
@@ -80,15 +81,20 @@ def main(argv: list[str] | None = None) -> int:
         e2e=args.e2e,
         jobs=max(1, min(args.jobs, os.cpu_count() or 1)),
         progress=not args.no_progress,
+        block=max(1, args.block),
     )
-    results = evaluate(cfg)
-    primary = cfg.methods[0] if cfg.methods else "occ4m"
     config = cfg.describe()
     if args.e2e:
         from occ4m.eval.e2e import executor_available
 
         config["e2e_note"] = executor_available() or "executed"
-    summary = build_results(results, config, primary)
+
+    def report(results: Results) -> tuple[Path, Path]:
+        primary = cfg.methods[0] if cfg.methods else "occ4m"
+        return write_reports(build_results(results, config, primary), tasks, args.out)
+
+    results = evaluate(cfg, on_block=report)
+    summary = build_results(results, config, cfg.methods[0] if cfg.methods else "occ4m")
     js, md = write_reports(summary, tasks, args.out)
     print(md.read_text())
     print(f"results: {js}\n         {md}")

@@ -14,7 +14,7 @@ import hashlib
 import json
 import os
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -57,6 +57,7 @@ class EvalConfig:
     e2e: bool = False
     jobs: int = 1
     progress: bool = True
+    block: int = 5  # seeds recorded and evaluated together
 
     def method_key(self, method: str) -> dict[str, Any]:
         """What a method's result depends on (a stored result under another key is recomputed)."""
@@ -129,7 +130,7 @@ def evaluate_episode(cfg: EvalConfig, task: str, seed: int, methods: Sequence[st
     records = []
     for m in methods:
         runner = RUNNERS[m]
-        if runner not in cache:
+        if runner not in cache or cfg.e2e:  # execution changes the memory: a fresh one per method
             try:
                 cache[runner] = runner(episode, cfg.run)
             except Exception as exc:  # a crash in one method is that episode's failure, not the run's
@@ -161,24 +162,45 @@ def _job(args: tuple[EvalConfig, str, int, list[str]]) -> tuple[str, int, list[d
     return task, seed, evaluate_episode(cfg, task, seed, methods)
 
 
-def evaluate(cfg: EvalConfig) -> Results:
+def evaluate(cfg: EvalConfig, on_block: Callable[[Results], object] | None = None) -> Results:
     """Run every (method, task, seed) not already in ``cfg.out``; return all results as
-    ``{method: {task: {seed: record}}}``."""
-    from occ4m.sim.record import record_many
+    ``{method: {task: {seed: record}}}``.
 
+    Seeds go in blocks of ``cfg.block``: each block's episodes are recorded (where missing) and evaluated
+    before the next, and ``on_block`` gets the results so far, so a long run reports every condition evenly
+    as it goes."""
     methods = list(cfg.methods)
     if "framesamp" in methods and (why := framesamp_available(cfg.run)) is not None:
         print(f"occ4m eval: skipping FrameSamp: {why}", file=sys.stderr)
         methods.remove("framesamp")
     cfg.methods = methods
     cfg.recordings.mkdir(parents=True, exist_ok=True)
-    record_many(cfg.tasks, cfg.seeds, cfg.recordings, jobs=cfg.jobs, progress=cfg.progress)
-    jobs = [(cfg, t, s, todo) for t in cfg.tasks for s in cfg.seeds if (todo := _todo(cfg, t, s))]
+    blocks = [cfg.seeds[i : i + cfg.block] for i in range(0, len(cfg.seeds), max(1, cfg.block))]
     bar: Any = None
     if cfg.progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(jobs), desc="eval", unit="ep", file=sys.stderr)
+        bar = tqdm(total=len(cfg.seeds) * len(cfg.tasks), desc="eval", unit="ep", file=sys.stderr)
+    for seeds in blocks:
+        _evaluate_block(cfg, seeds, bar)
+        if on_block is not None:
+            on_block(collect(cfg))
+    if bar is not None:
+        bar.close()
+    return collect(cfg)
+
+
+def _evaluate_block(cfg: EvalConfig, seeds: list[int], bar: Any) -> None:
+    from occ4m.sim.record import record_many
+
+    jobs = [(cfg, t, s, todo) for s in seeds for t in cfg.tasks if (todo := _todo(cfg, t, s))]
+    if bar is not None:
+        bar.update(len(seeds) * len(cfg.tasks) - len(jobs))
+    if not jobs:
+        return
+    if bar is not None:
+        bar.set_postfix_str(f"recording seeds {seeds[0]}-{seeds[-1]}")
+    record_many(cfg.tasks, seeds, cfg.recordings, jobs=cfg.jobs, progress=False)
 
     def results() -> Iterator[tuple[str, int, list[dict[str, Any]]]]:
         if cfg.jobs <= 1 or len(jobs) <= 1:
@@ -194,9 +216,6 @@ def evaluate(cfg: EvalConfig) -> Results:
         if bar is not None:
             bar.set_postfix_str(f"{task}_{seed}")
             bar.update(1)
-    if bar is not None:
-        bar.close()
-    return collect(cfg)
 
 
 def collect(cfg: EvalConfig) -> Results:

@@ -13,6 +13,7 @@ decision, the plan behind it and the final memory snapshot (for execution and fi
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -36,9 +37,13 @@ PAPER_NAMES = {
 
 @dataclass
 class MethodOutput:
+    """``memory`` / ``perception``: the live objects behind the decision (for execution; not stored)."""
+
     decision: Decision
     plan: Plan | None = None
     snapshot: MemorySnapshot | None = None
+    memory: Any = None
+    perception: Any = None
 
 
 @dataclass
@@ -113,65 +118,88 @@ def ground_truth_decision(meta: EpisodeMeta) -> Decision:
 
 
 def memory_config(meta: EpisodeMeta) -> MemoryConfig:
-    return MemoryConfig(labels=list(meta.vocabulary))
+    """The paper's memory thresholds; the episode's covers are the containment candidates."""
+    covers = sorted({o.label for o in meta.objects if o.kind == "cover"})
+    return MemoryConfig(cover_labels=covers) if covers else MemoryConfig()
 
 
-def _plan_over(snapshot: MemorySnapshot, meta: EpisodeMeta, cfg: RunConfig) -> MethodOutput:
+def _plan_over(memory: Any, perception: Any, meta: EpisodeMeta, cfg: RunConfig) -> MethodOutput:
     from occ4m.planner import PlanningError, plan
 
+    snapshot = memory.snapshot()
     try:
         p = plan(meta.goal, snapshot, cfg.planner, places=episode_places(meta))
     except PlanningError as exc:
-        return MethodOutput(Decision(error=f"{type(exc).__name__}: {exc}"), None, snapshot)
-    return MethodOutput(decision_from_plan(p, snapshot), p, snapshot)
+        return MethodOutput(
+            Decision(error=f"{type(exc).__name__}: {exc}"), None, snapshot, memory, perception
+        )
+    return MethodOutput(decision_from_plan(p, snapshot), p, snapshot, memory, perception)
 
 
-def perceived_snapshot(episode: Episode, cfg: RunConfig) -> MemorySnapshot:
-    """Perception over every recorded shoulder frame, folded into a fresh memory."""
+def perceived_memory(episode: Episode, cfg: RunConfig) -> tuple[Any, Any]:
+    """Perception over every recorded shoulder frame (``occ4m.perception.episodes``), folded into a fresh
+    memory; returns (perception, memory)."""
     from occ4m.memory.tracker import Memory
-    from occ4m.perception import Perception, PerceptionConfig
-    from occ4m.sim.oracle import camera_info
+    from occ4m.perception import PerceptionConfig
+    from occ4m.perception.episodes import perceive_episode, perception_for
 
-    meta = episode.meta
-    perception = Perception(
-        PerceptionConfig.model_validate({"detector": cfg.detector}),
-        vocabulary=meta.vocabulary,
-        object_heights={o.label: o.height_m for o in meta.objects},
-    )
-    memory = Memory(memory_config(meta))
-    rgb = episode.frames["shoulder_rgb"]
-    for i in range(episode.num_frames):
-        frame = perception.perceive_frame(rgb[i], camera_info(episode, i), meta.t[i], i)
+    perception = perception_for(episode, PerceptionConfig.model_validate({"detector": cfg.detector}))
+    memory = Memory(memory_config(episode.meta))
+    for frame in perceive_episode(episode, perception):
         memory.update(frame)
-    return memory.snapshot()
+    return perception, memory
 
 
-def oracle_snapshot(episode: Episode) -> MemorySnapshot:
+def oracle_memory(episode: Episode) -> Any:
+    """A memory fed from simulator state (``occ4m.sim.oracle.oracle_frames``)."""
     from occ4m.memory.tracker import Memory
     from occ4m.sim.oracle import oracle_frames
 
     memory = Memory(memory_config(episode.meta))
     for frame in oracle_frames(episode):
         memory.update(frame)
-    return memory.snapshot()
+    return memory
 
 
 def run_occ4m(episode: Episode, cfg: RunConfig) -> MethodOutput:
-    return _plan_over(perceived_snapshot(episode, cfg), episode.meta, cfg)
+    perception, memory = perceived_memory(episode, cfg)
+    return _plan_over(memory, perception, episode.meta, cfg)
 
 
 def run_oracle_memory(episode: Episode, cfg: RunConfig) -> MethodOutput:
-    return _plan_over(oracle_snapshot(episode), episode.meta, cfg)
+    return _plan_over(oracle_memory(episode), None, episode.meta, cfg)
 
 
 def run_oracle_plan(episode: Episode, cfg: RunConfig) -> MethodOutput:
-    return MethodOutput(ground_truth_decision(episode.meta), ground_truth_plan(episode.meta), None)
+    """The ground-truth decision; for execution, the ground-truth plan over the oracle memory (picks bound
+    to the track nearest each true object, places at the true points: ``occ4m.executor.episode``)."""
+    memory = oracle_memory(episode)
+    snapshot = memory.snapshot()
+    try:
+        from occ4m.executor.episode import ground_truth_plan as executor_gt_plan
+
+        p = executor_gt_plan(episode, snapshot)
+    except (ImportError, LookupError):
+        p = ground_truth_plan(episode.meta)
+    return MethodOutput(ground_truth_decision(episode.meta), p, snapshot, memory, None)
+
+
+def configured_vlm() -> str | None:
+    """The VLM backend the environment configures (a Gemini key, or an OpenAI key or server), if any."""
+    if os.environ.get("GEMINI_API_KEY") or os.environ.get("GOOGLE_API_KEY"):
+        return "gemini"
+    if os.environ.get("OPENAI_API_KEY") or os.environ.get("OPENAI_BASE_URL"):
+        return "openai"
+    return None
 
 
 def framesamp_available(cfg: RunConfig) -> str | None:
     """None when FrameSamp can run, else why not."""
-    if cfg.framesamp_backend is None:
-        return "no VLM backend configured (--framesamp-backend gemini|openai)"
+    if (cfg.framesamp_backend or configured_vlm()) is None:
+        return (
+            "no VLM backend configured (--framesamp-backend gemini|openai, or GEMINI_API_KEY / "
+            "OPENAI_BASE_URL in the environment)"
+        )
     try:
         import occ4m.planner.framesamp  # noqa: F401
     except ImportError:
@@ -180,17 +208,28 @@ def framesamp_available(cfg: RunConfig) -> str | None:
 
 
 def run_framesamp(episode: Episode, cfg: RunConfig) -> MethodOutput:
-    import occ4m.planner.framesamp as fs
+    """FrameSamp (``occ4m.planner.framesamp``): K frames and the goal to a VLM, pixels back-projected with
+    the named frame's calibration. A malformed or empty answer is a memory failure (Appendix C)."""
+    from occ4m.planner import PlanningError
+    from occ4m.planner.framesamp import FrameSampConfig, framesamp_episode
+    from occ4m.planner.llm import make_model
 
-    entry: Any = getattr(fs, "predict_episode", None) or getattr(fs, "run_episode", None)
-    if entry is None:
-        return MethodOutput(Decision(error="occ4m.planner.framesamp has no episode entry point"))
+    backend = cfg.framesamp_backend or configured_vlm() or "gemini"
     try:
-        out = entry(episode, backend=cfg.framesamp_backend, k=cfg.framesamp_k)
-    except Exception as exc:  # a malformed or empty VLM answer counts as a memory failure (Appendix C)
+        result = framesamp_episode(episode, make_model(backend), FrameSampConfig(k=cfg.framesamp_k))
+    except PlanningError as exc:
         return MethodOutput(Decision(error=f"{type(exc).__name__}: {exc}"))
-    transfers = [PredictedTransfer.from_json(t if isinstance(t, dict) else vars(t)) for t in out]
-    return MethodOutput(Decision(transfers))
+    transfers = [
+        PredictedTransfer(
+            pick=t.pick.world,
+            pick_label=t.pick_label,
+            place=None if t.place is None else t.place.world,
+            pick_frame=t.pick.frame,
+            place_frame=None if t.place is None else t.place.frame,
+        )
+        for t in result.transfers
+    ]
+    return MethodOutput(Decision(transfers), result.plan)
 
 
 RUNNERS: dict[str, Callable[[Episode, RunConfig], MethodOutput]] = {

@@ -1,0 +1,239 @@
+"""`make demo` (`python -m occ4m.demo`): the whole loop over Zenoh on the embedded defaults.
+
+1. records a few seeds of every task condition (once; cached like `occ4m eval`'s recordings);
+2. per condition, `occ4m up --only memory,perception,planner` launches the services as local processes
+   (router, memory, offline-detector perception with the condition's vocabulary, rules planner), joined
+   only through a loopback Zenoh router;
+3. per episode: the memory is reset (POST /reset), the recorded shoulder frames are published as a camera
+   driver would (`occ4m.sim.service.FramePlayer`), perception's detections flow into the memory service,
+   and once the last frame is folded in the planner is queried once over `planner/plan`;
+4. the plan's memory decision is scored (paper Appendix C); for the first seed of each condition the plan
+   is also executed by the motion-planning executor from the recording's end state, with a local memory
+   that mirrors the service's (it folds the same detections received over Zenoh);
+5. writes results.json / results.md / figures like `occ4m eval` and prints the table and figure paths.
+
+    python -m occ4m.demo [--seeds 0-1] [--tasks all] [--out out/demo] [--e2e-seeds 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Services:
+    """`occ4m up --only memory,perception,planner` for one vocabulary, and a client session to it."""
+
+    def __init__(self, robot: str, vocabulary: Sequence[str]) -> None:
+        from occ4m import transport
+
+        self.router_port, self.http_port = transport.free_port(), transport.free_port()
+        self.token = secrets.token_hex(16)
+        env = {
+            **os.environ,
+            "OCC4M_ROUTER_PORT": str(self.router_port),
+            "OCC4M_MEMORY_PORT": str(self.http_port),
+            "OCC4M_ROBOT": robot,
+            "OCC4M_VOCABULARY": ",".join(vocabulary),
+            "OCC4M_API_TOKEN": self.token,
+        }
+        self.up = subprocess.Popen(
+            [sys.executable, "-m", "occ4m", "up", "--only", "memory,perception,planner"],
+            env=env,
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        self.config = transport.TransportConfig.loopback(self.router_port, robot=robot)
+        self.session = self.config.open()  # a client retries until the launcher's router listens
+        self.keys = self.config.keys()
+        with transport.AliveWatcher(self.session, self.keys) as watcher:
+            if not watcher.wait(["router", "memory", "perception", "planner"], timeout=180):
+                self.close()
+                raise RuntimeError(f"services did not come up (alive: {sorted(watcher.alive)})")
+
+    def reset(self, config: Any) -> None:
+        import httpx
+
+        r = httpx.post(
+            f"http://127.0.0.1:{self.http_port}/reset",
+            content=config.model_dump_json(),
+            headers={"Authorization": f"Bearer {self.token}", "Content-Type": "application/json"},
+            timeout=30,
+        )
+        r.raise_for_status()
+
+    def close(self) -> None:
+        try:
+            self.session.close()
+        finally:
+            if self.up.poll() is None:
+                self.up.send_signal(signal.SIGTERM)
+                try:
+                    self.up.wait(60)
+                except subprocess.TimeoutExpired:
+                    self.up.kill()
+
+
+def run_episode(services: Services, episode: Any, timeout: float = 180.0) -> dict[str, Any]:
+    """Publish the episode's frames, wait for the memory to fold the last one, query the planner once."""
+    from occ4m.eval.methods import MethodOutput, decision_from_plan, episode_places, memory_config
+    from occ4m.eval.metrics import Decision
+    from occ4m.memory.tracker import Memory
+    from occ4m.schemas import DetectionFrame, MemorySnapshot, Plan
+    from occ4m.sim.service import FramePlayer
+
+    meta = episode.meta
+    last = episode.num_frames - 1
+    services.reset(memory_config(meta))
+    mirror = Memory(memory_config(meta))  # folds the same detections the memory service receives
+    done = threading.Event()
+    latest: dict[str, MemorySnapshot] = {}
+
+    def on_snapshot(sample: Any) -> None:
+        snap = MemorySnapshot.model_validate_json(sample.payload.to_bytes())
+        if snap.frame is not None:
+            latest["snap"] = snap
+            if snap.frame >= last:
+                done.set()
+
+    def on_detections(sample: Any) -> None:
+        mirror.update(DetectionFrame.model_validate_json(sample.payload.to_bytes()))
+
+    s = services.session
+    sub_snap = s.declare_subscriber(services.keys.snapshot, on_snapshot)
+    sub_det = s.declare_subscriber(services.keys.detections, on_detections)
+    player = FramePlayer(s, services.keys, episode)
+    try:
+        t0 = time.perf_counter()
+        player.play(rate_hz=0.0)
+        if not done.wait(timeout):
+            got = latest.get("snap")
+            raise TimeoutError(f"memory reached frame {got and got.frame} of {last} in {timeout:.0f} s")
+        loop_s = time.perf_counter() - t0
+        snapshot = latest["snap"]
+        request = {"goal": meta.goal, "snapshot": json.loads(snapshot.model_dump_json()),
+                   "places": episode_places(meta)}  # fmt: skip
+        replies = list(s.get(services.keys.plan, payload=json.dumps(request), timeout=60.0))
+    finally:
+        player.close()
+        sub_snap.undeclare()
+        sub_det.undeclare()
+    plan: Plan | None = None
+    if not replies:
+        decision = Decision(error="the planner did not answer")
+    elif replies[0].ok is None:
+        err = json.loads(replies[0].err.payload.to_bytes())
+        decision = Decision(error=f"{err.get('kind')}: {err.get('error')}")
+    else:
+        plan = Plan.model_validate_json(replies[0].ok.payload.to_bytes())
+        decision = decision_from_plan(plan, snapshot)
+    return {"output": MethodOutput(decision, plan, snapshot, mirror, None), "loop_s": loop_s}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m occ4m.demo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--tasks", default="all")
+    ap.add_argument("--seeds", default="0-1")
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "demo")
+    ap.add_argument("--recordings", type=Path, help="recordings folder (default: the eval cache)")
+    ap.add_argument(
+        "--e2e-seeds", type=int, default=1, help="execute the plans of this many seeds per condition"
+    )
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args(argv)
+
+    from tqdm import tqdm
+
+    from occ4m.eval.e2e import run_e2e
+    from occ4m.eval.harness import EvalConfig, default_recordings, result_path
+    from occ4m.eval.metrics import memory_success
+    from occ4m.eval.report import bar_chart, build_results, qualitative_figure, write_reports
+    from occ4m.perception.episodes import object_heights, perception_for
+    from occ4m.sim.record import parse_seeds, parse_tasks, record_many
+    from occ4m.sim.recording import episode_dir, load_episode
+
+    tasks, seeds = parse_tasks(args.tasks), parse_seeds(args.seeds)
+    recordings = args.recordings or default_recordings()
+    t_start = time.perf_counter()
+    print(f"[demo] recordings of {len(tasks)} conditions x {len(seeds)} seeds in {recordings}", flush=True)
+    record_many(tasks, seeds, recordings, jobs=max(1, min(args.jobs, os.cpu_count() or 1)), progress=True)
+    cfg = EvalConfig(tasks=tasks, seeds=seeds, methods=["occ4m"], out=args.out, recordings=recordings)
+    results: dict[str, dict[str, dict[int, dict[str, Any]]]] = {"occ4m": {}}
+    bar = tqdm(total=len(tasks) * len(seeds), desc="demo", unit="ep", file=sys.stderr)
+    for task in tasks:
+        episodes = [load_episode(episode_dir(recordings, task, s)) for s in seeds]
+        vocabulary = sorted({v for e in episodes for v in e.meta.vocabulary})
+        bar.set_postfix_str(f"{task}: occ4m up")
+        services = Services(f"demo-{task.lower()}", vocabulary)
+        try:
+            for k, (seed, episode) in enumerate(zip(seeds, episodes, strict=True)):
+                bar.set_postfix_str(f"{task}_{seed} over Zenoh")
+                got = run_episode(services, episode)
+                output = got["output"]
+                score = memory_success(episode.meta, output.decision)
+                e2e = None
+                if k < args.e2e_seeds:
+                    bar.set_postfix_str(f"{task}_{seed} executing")
+                    heights = {}
+                    for e in episodes:
+                        heights.update(object_heights(e))
+                    from occ4m.perception import Perception, PerceptionConfig
+
+                    base = perception_for(episode, PerceptionConfig())
+                    output.perception = Perception(base.config, vocabulary=vocabulary, object_heights=heights)
+                    e2e = run_e2e(episode, "occ4m", output)
+                record = {
+                    "task": task, "seed": seed, "method": "occ4m", "key": cfg.method_key("occ4m"),
+                    "memory": score.to_json(), "e2e": e2e, "decision": output.decision.to_json(),
+                    "plan": None if output.plan is None else output.plan.model_dump(mode="json", exclude_none=True),
+                    "transport": "zenoh", "loop_s": round(got["loop_s"], 3),
+                }  # fmt: skip
+                path = result_path(args.out, "occ4m", task, seed)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(json.dumps(record, indent=1))
+                results["occ4m"].setdefault(task, {})[seed] = record
+                bar.update(1)
+        finally:
+            services.close()
+    bar.close()
+    config = cfg.describe() | {
+        "transport": "Zenoh (occ4m up: router, memory, perception, planner as processes)",
+        "detector": "offline colour-and-shape detector",
+        "planner": "rules",
+        "executor": f"motion planning (mplib), first {args.e2e_seeds} seed(s) per condition",
+    }
+    summary = build_results(results, config, "occ4m")
+    js, md = write_reports(summary, tasks, args.out)
+    figs = [bar_chart(summary, tasks, args.out / "figures" / "success_by_condition.png")]
+    for task in sorted(tasks, key=lambda t: t != "T1c"):
+        rec = results["occ4m"].get(task, {}).get(seeds[0])
+        if rec is not None:
+            ep = load_episode(episode_dir(recordings, task, seeds[0]))
+            figs.append(
+                qualitative_figure(
+                    ep, {"occ4m": rec}, args.out / "figures" / f"qualitative_{task}_{seeds[0]}.png"
+                )
+            )
+    print(md.read_text())
+    print(f"results: {js}\n         {md}")
+    for f in figs:
+        print(f"figure:  {f}")
+    print(f"[demo] done in {time.perf_counter() - t_start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
