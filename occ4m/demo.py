@@ -135,7 +135,8 @@ def run_episode(services: Services, episode: Any, timeout: float = 180.0) -> dic
     if not replies:
         decision = Decision(error="the planner did not answer")
     elif replies[0].ok is None:
-        err = json.loads(replies[0].err.payload.to_bytes())
+        failed = replies[0].err
+        err = json.loads(failed.payload.to_bytes()) if failed is not None else {}
         decision = Decision(error=f"{err.get('kind')}: {err.get('error')}")
     else:
         plan = Plan.model_validate_json(replies[0].ok.payload.to_bytes())
