@@ -249,3 +249,53 @@ def test_navigation_only_when_tables_are_named(scenes: Any, steps_of: Any) -> No
     forced = steps_of(plan(goal, snapshot, config=PlannerConfig(navigate=True)))
     assert [s["skill"] for s in forced] == ["navigate", "pick", "navigate", "place"]
     assert forced[0]["target"] == forced[1]["target"] and forced[2]["target"] == forced[3]["target"]
+
+
+#: A snapshot written by hand in the DESIGN.md format (no tracker involved): a vanished green cube, two movers,
+#: a marker history and a cube under one of two covers.
+HAND = {
+    "t": 4.0,
+    "frame": 40,
+    "objects": [
+        {"id": "obj-1", "label": "red cube", "position": [0.1, 0.1, 0.02], "state": "visible", "first_seen": 0.0,
+         "last_seen": 4.0, "misses": 0,
+         "motion_events": [{"start": 2.0, "pre_motion_position": [0.0, 0.1, 0.02], "position": [0.1, 0.1, 0.02]}]},
+        {"id": "obj-2", "label": "green cube", "position": [0.2, -0.1, 0.02], "state": "missing", "first_seen": 0.0,
+         "last_seen": 1.0, "misses": 30},
+        {"id": "obj-3", "label": "blue cube", "position": [-0.1, 0.0, 0.02], "state": "visible", "first_seen": 0.0,
+         "last_seen": 4.0, "misses": 0,
+         "motion_events": [{"start": 1.5, "pre_motion_position": [-0.2, 0.0, 0.02], "position": [-0.1, 0.0, 0.02]}]},
+        {"id": "obj-4", "label": "yellow marker", "position": [0.3, 0.3, 0.0], "state": "out_of_view",
+         "first_seen": 0.5, "last_seen": 0.9, "misses": 31},
+        {"id": "obj-5", "label": "yellow marker", "position": [0.3, -0.3, 0.0], "state": "missing",
+         "first_seen": 1.1, "last_seen": 1.4, "misses": 26},
+        {"id": "obj-6", "label": "grey cover", "position": [0.0, -0.3, 0.04], "state": "visible",
+         "first_seen": 2.5, "last_seen": 4.0, "misses": 0},
+        {"id": "obj-7", "label": "grey cover", "position": [0.0, 0.3, 0.04], "state": "visible",
+         "first_seen": 2.5, "last_seen": 4.0, "misses": 0},
+        {"id": "obj-8", "label": "purple cube", "position": [0.0, 0.25, 0.02], "state": "missing",
+         "first_seen": 0.0, "last_seen": 3.0, "misses": 10, "contained_in": "obj-7",
+         "inferred_position": [0.0, 0.3, 0.04]},
+    ],
+}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("goal", "want"),
+    [
+        ("Put the red cube where the green cube was.",
+         [("pick", "obj-1"), ("place", [0.2, -0.1, 0.02])]),
+        ("Pick up the cube that moved second and place it where the cube that moved first was before it moved.",
+         [("pick", "obj-1"), ("place", [-0.2, 0.0, 0.02])]),
+        ("Put the blue cube on the first marker that appeared and the red cube on the second marker that appeared.",
+         [("pick", "obj-3"), ("place", [0.3, 0.3, 0.0]), ("pick", "obj-1"), ("place", [0.3, -0.3, 0.0])]),
+        ("Pick up the cover that is hiding the purple cube.", [("pick", "obj-7")]),
+    ],
+)  # fmt: skip
+def test_hand_written_snapshot(goal: str, want: list[tuple[str, Any]], steps_of: Any) -> None:
+    snapshot = MemorySnapshot.model_validate(HAND)
+    got = [
+        (s["skill"], s["target"].get("track_id", s["target"].get("point")))
+        for s in steps_of(plan(goal, snapshot))
+    ]
+    assert got == want

@@ -338,7 +338,7 @@ def _not_understood(goal: str, why: str) -> GoalNotUnderstood:
 
 
 class _Resolver:
-    def __init__(self, snapshot: MemorySnapshot, places: dict[str, list[float]], tables_named: bool) -> None:
+    def __init__(self, snapshot: MemorySnapshot, places: dict[str, list[float]]) -> None:
         self.snapshot = snapshot
         self.places = places
         self.tables = {k: v for k, v in places.items() if q.normalise_place_name(k).startswith("table")}
@@ -517,7 +517,7 @@ def plan_rules(
     else:
         clauses = parse_goal(goal, vocab)
         tables_named = "@table_" in _normalise(goal, Vocabulary(nouns=vocab.nouns, places={}))
-        resolver = _Resolver(snapshot, given, tables_named)
+        resolver = _Resolver(snapshot, given)
         steps = _steps_for(clauses, resolver, tables_named if navigate is None else navigate)
     if not steps:
         raise MemoryQueryError(f"the goal {goal!r} selects nothing in memory")
