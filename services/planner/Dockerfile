@@ -1,4 +1,5 @@
-# occ4m-planner with its service extra (Zenoh); the rules backend is offline. Model backends read their
+# occ4m-planner with its service (Zenoh) and llm (google-genai, openai) extras; the rules backend is offline.
+# Model backends read their
 # keys from the environment (see the planner's README section).
 # Build from the repository root: docker build -f services/planner/Dockerfile .
 FROM python:3.11-slim
@@ -8,5 +9,5 @@ COPY schemas ./schemas
 COPY pyproject.toml ./
 COPY occ4m ./occ4m
 COPY services/planner ./services/planner
-RUN pip install ./schemas . './services/planner[service]'
+RUN pip install ./schemas . './services/planner[service,llm]'
 CMD ["occ4m", "serve", "planner"]
