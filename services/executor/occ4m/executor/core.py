@@ -161,7 +161,8 @@ class Executor:
     def run_step(self, index: int, step: PlanStep) -> Generator[Cue, None, bool]:
         """One skill; returns (as the generator's value) whether it succeeded."""
         t0, w0, plans0, replans0 = self.t, time.perf_counter(), self.arm.calls, self.replans
-        self.binder = CueBinder(index, step, chunk_s=self.config.chunk_s) if step.target else None
+        seq = len(self.cues)  # the cue seq counts on across steps (one per cue of the episode)
+        self.binder = CueBinder(index, step, chunk_s=self.config.chunk_s, seq=seq) if step.target else None
         error: str | None = None
         try:
             if self.binder is not None:
