@@ -94,3 +94,15 @@ def test_rerun_resumes_and_jobs_agree(evaluated: Path, recordings: Path, tmp_pat
     for t in tasks:
         for s in TEST_SEEDS:
             assert got["occ4m"][t][s] == json.loads(result_path(evaluated, "occ4m", t, s).read_text())
+
+
+def test_e2e_executes_the_ground_truth_plan_from_the_end_state(recordings: Path, tmp_path: Path) -> None:
+    cfg = EvalConfig(tasks=["T1"], seeds=[TEST_SEEDS[0]], methods=["oracle-plan"], out=tmp_path,
+                     recordings=recordings, e2e=True, progress=False)  # fmt: skip
+    rec = evaluate(cfg)["oracle-plan"]["T1"][TEST_SEEDS[0]]
+    e2e = rec["e2e"]
+    assert e2e is not None and isinstance(e2e["success"], bool)
+    assert [s["skill"] for s in e2e["steps"]][:1] == ["pick"]
+    # the native criterion's planar error is reported and agrees with the verdict (8 cm for T1)
+    if "max_error_m" in e2e["evaluation"]:
+        assert (e2e["evaluation"]["max_error_m"] < 0.08) or not e2e["success"]

@@ -107,7 +107,12 @@ def results_markdown(summary: Mapping[str, Any], tasks: Sequence[str]) -> str:
         ("A. Memory success", "memory_success", PAPER_MEMORY),
         ("B. End-to-end success", "e2e_success", PAPER_E2E),
     ):
-        lines += [f"## {title}", "", "| Method | " + " | ".join(cols) + " | Mean |"]
+        lines += [f"## {title}", ""]
+        if key == "e2e_success" and all(
+            c[key] is None for s in methods.values() for c in s["conditions"].values()
+        ):
+            lines += ["Not run (`occ4m eval --e2e`); the paper's numbers:", ""]
+        lines += ["| Method | " + " | ".join(cols) + " | Mean |"]
         lines.append("|---|" + "---:|" * (len(cols) + 1))
         for m, s in methods.items():
             cells = [_pct(s["conditions"][t][key]) for t in cols]
@@ -205,8 +210,9 @@ def bar_chart(summary: Mapping[str, Any], tasks: Sequence[str], path: Path) -> P
         ax.set_ylabel("%")
         ax.set_title(title)
         ax.grid(axis="y", alpha=0.3)
-    axes[0, 0].legend(fontsize=7, ncol=3, loc="lower left")
-    fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, ncol=min(6, len(labels)), loc="upper center", frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 0.93 if len(keys) == 1 else 0.96))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=130)
     plt.close(fig)
