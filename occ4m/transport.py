@@ -472,7 +472,7 @@ def router_main(argv: Sequence[str]) -> int:
     add_arguments(parser)
     args = parser.parse_args(list(argv))
     cfg = from_args(args).with_overrides(mode="router")
-    if not cfg.listen:
+    if not cfg.listen and not cfg.config_file:  # a config file names its own listen endpoints
         cfg = cfg.with_overrides(listen=(DEFAULT_ROUTER,))
     configure_logging()
     try:
