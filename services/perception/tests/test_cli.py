@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import shutil
 import subprocess
@@ -33,7 +34,9 @@ def two_episodes(recordings, tmp_path) -> Path:
     return src
 
 
-def test_perceive_writes_one_valid_stream_per_episode_and_memory_replay_closes_the_loop(two_episodes, tmp_path):
+def test_perceive_writes_one_valid_stream_per_episode_and_memory_replay_closes_the_loop(
+    two_episodes, tmp_path
+):
     out = tmp_path / "streams"
     done = occ4m("perceive", str(two_episodes), "--out", str(out))
     assert done.returncode == 0, done.stderr
@@ -44,7 +47,7 @@ def test_perceive_writes_one_valid_stream_per_episode_and_memory_replay_closes_t
         lines = (out / f"{name}.jsonl").read_text().splitlines()
         frames = [DetectionFrame.model_validate_json(line) for line in lines]
         assert [f.frame for f in frames] == list(range(episode.num_frames))
-        assert all(a.t <= b.t for a, b in zip(frames, frames[1:], strict=False))
+        assert all(a.t <= b.t for a, b in itertools.pairwise(frames))
         assert {d.label for f in frames for d in f.detections} <= set(episode.meta.vocabulary)
 
         replay = occ4m("memory", "replay", str(out / f"{name}.jsonl"))
@@ -103,7 +106,10 @@ def test_a_frame_the_detector_refuses_is_skipped_not_fatal(two_episodes, tmp_pat
     assert status == 3
     assert "T1_0 frame 3: floating point image contains NaN" in capsys.readouterr().err
     frames = [DetectionFrame.model_validate_json(x) for x in (out / "T1_0.jsonl").read_text().splitlines()]
-    assert 3 not in [f.frame for f in frames] and len(frames) == load_episode(two_episodes / "T1_0").num_frames - 1
+    assert (
+        3 not in [f.frame for f in frames]
+        and len(frames) == load_episode(two_episodes / "T1_0").num_frames - 1
+    )
 
 
 def test_unusable_arguments_exit_2(tmp_path, capsys):

@@ -2,10 +2,12 @@
 
 The adapter needs torch and transformers (>= 5.5), not torchvision: transformers' `Sam3ImageProcessor`
 imports torchvision, so the image preparation it configures (resize to `size`, rescale, normalise with
-`image_mean` / `image_std`) is done here with OpenCV and numpy from the checkpoint's processor config,
-the text goes through the checkpoint's tokenizer exactly as `Sam3Processor` sends it (padded to 32
+`image_mean` / `image_std`) is done here from the checkpoint's processor config with torch alone (the
+antialiased bilinear resize torchvision runs on a uint8 tensor is `torch.nn.functional.interpolate`), the
+text goes through the checkpoint's tokenizer exactly as `Sam3Processor` sends it (padded to 32
 tokens), and the model's outputs are post-processed as `post_process_instance_segmentation` does (score =
-sigmoid(logit) x sigmoid(presence), masks resized bilinearly to the image and thresholded).
+sigmoid(logit) x sigmoid(presence), boxes scaled to the image, masks resized bilinearly to the image and
+thresholded); one phrase's answers overlapping by more than `DUPLICATE_IOU` are merged.
 
 The image is encoded once per frame; each phrase's text features are computed once and cached.
 """
