@@ -108,11 +108,8 @@ def _todo(cfg: EvalConfig, task: str, seed: int) -> list[str]:
     out = []
     for m in cfg.methods:
         r = load_result(cfg.out, m, task, seed)
-        if (
-            r is None
-            or r.get("key") != cfg.method_key(m)
-            or (cfg.e2e and r.get("e2e") is None and _can_e2e())
-        ):
+        stale = r is None or r.get("key") != cfg.method_key(m) or bool(r.get("crashed"))
+        if stale or (cfg.e2e and r is not None and r.get("e2e") is None and _can_e2e()):
             out.append(m)
     return out
 
@@ -127,14 +124,17 @@ def evaluate_episode(cfg: EvalConfig, task: str, seed: int, methods: Sequence[st
     """Replay one recording to each of ``methods``; write and return their result records."""
     episode = load_episode(episode_dir(cfg.recordings, task, seed))
     cache: dict[Any, MethodOutput] = {}
+    crashed: set[Any] = set()
     records = []
     for m in methods:
         runner = RUNNERS[m]
         if runner not in cache or cfg.e2e:  # execution changes the memory: a fresh one per method
             try:
                 cache[runner] = runner(episode, cfg.run)
+                crashed.discard(runner)
             except Exception as exc:  # a crash in one method is that episode's failure, not the run's
                 cache[runner] = MethodOutput(Decision(error=f"{type(exc).__name__}: {exc}"))
+                crashed.add(runner)
         output = cache[runner]
         score: MemoryScore = memory_success(episode.meta, output.decision, cfg.metric)
         e2e: dict[str, Any] | None = None
@@ -150,6 +150,7 @@ def evaluate_episode(cfg: EvalConfig, task: str, seed: int, methods: Sequence[st
             "memory": score.to_json(),
             "e2e": e2e,
             "decision": output.decision.to_json(),
+            "crashed": runner in crashed,  # recomputed by the next run
             "plan": None if output.plan is None else output.plan.model_dump(mode="json", exclude_none=True),
         }
         _write_json(result_path(cfg.out, m, task, seed), record)
