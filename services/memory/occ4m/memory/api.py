@@ -30,8 +30,9 @@ from occ4m.schemas import MemoryConfig, MemoryEvent, MemorySnapshot, ObjectRecor
 JSON = "application/json"
 
 
-def get_store(request: Request) -> MemoryStore:
-    """Dependency: the MemoryStore the app was built around."""
+async def get_store(request: Request) -> MemoryStore:
+    """Dependency: the MemoryStore the app was built around. The cheap read paths are coroutines: a plain
+    `def` would cost a thread-pool hop per dependency and endpoint (several ms under load)."""
     store: MemoryStore = request.app.state.store
     return store
 
@@ -47,7 +48,7 @@ router = APIRouter()
     summary="The JSON object history (MemorySnapshot)",
     responses={200: {"content": {JSON: {}}}},
 )
-def history(store: Store) -> Response:
+async def history(store: Store) -> Response:
     return Response(content=store.snapshot_json(), media_type=JSON)
 
 
@@ -57,7 +58,7 @@ def history(store: Store) -> Response:
     summary="One persistent track",
     responses={404: {"description": "no track has this id"}},
 )
-def object_record(track_id: str, store: Store) -> Response:
+async def object_record(track_id: str, store: Store) -> Response:
     body = store.object_json(track_id)
     if body is None:
         raise HTTPException(status_code=404, detail=f"no track with id {track_id!r}")
@@ -73,7 +74,7 @@ def events(
 
 
 @router.get("/healthz", summary="Liveness and input counters")
-def healthz(store: Store) -> dict[str, Any]:
+async def healthz(store: Store) -> dict[str, Any]:
     return {"status": "ok", **store.stats()}
 
 

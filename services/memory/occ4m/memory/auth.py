@@ -16,7 +16,7 @@ import os
 import secrets
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import HTTPException, Security, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -78,11 +78,11 @@ class TokenAuth:
         self._check(credentials)
 
     @property
-    def read(self) -> Callable[..., None]:
+    def read(self) -> Callable[..., Any]:
         """Dependency of read endpoints: the token check when `protect_reads`, else nothing (so the OpenAPI
         spec marks exactly the protected routes)."""
         return self.write if self.protect_reads else _open
 
 
-def _open() -> None:
+async def _open() -> None:  # a coroutine: no thread-pool hop on every open read
     return None
