@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -125,16 +126,19 @@ def evaluate_episode(cfg: EvalConfig, task: str, seed: int, methods: Sequence[st
     episode = load_episode(episode_dir(cfg.recordings, task, seed))
     cache: dict[Any, MethodOutput] = {}
     crashed: set[Any] = set()
+    wall: dict[Any, float] = {}
     records = []
     for m in methods:
         runner = RUNNERS[m]
         if runner not in cache or cfg.e2e:  # execution changes the memory: a fresh one per method
+            t0 = time.perf_counter()
             try:
                 cache[runner] = runner(episode, cfg.run)
                 crashed.discard(runner)
             except Exception as exc:  # a crash in one method is that episode's failure, not the run's
                 cache[runner] = MethodOutput(Decision(error=f"{type(exc).__name__}: {exc}"))
                 crashed.add(runner)
+            wall[runner] = time.perf_counter() - t0
         output = cache[runner]
         score: MemoryScore = memory_success(episode.meta, output.decision, cfg.metric)
         e2e: dict[str, Any] | None = None
@@ -151,6 +155,7 @@ def evaluate_episode(cfg: EvalConfig, task: str, seed: int, methods: Sequence[st
             "e2e": e2e,
             "decision": output.decision.to_json(),
             "crashed": runner in crashed,  # recomputed by the next run
+            "decision_wall_s": round(wall[runner], 4),
             "plan": None if output.plan is None else output.plan.model_dump(mode="json", exclude_none=True),
         }
         _write_json(result_path(cfg.out, m, task, seed), record)
