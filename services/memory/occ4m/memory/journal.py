@@ -5,10 +5,11 @@ byte-identical snapshot), so persisting those is enough to survive `kill -9`: at
 frames are folded into a fresh `Memory` again and the snapshot comes back byte for byte.
 
 Storage is SQLite in WAL mode with `synchronous=FULL`: each accepted frame is one committed transaction,
-durable before it is acknowledged. Measured on this machine's disk (bench/journal.py) a commit cost a
-median 1.1-1.5 ms against 2.7-4.0 ms for appending a JSONL line with flush + fsync, and SQLite makes a
-torn tail harmless: a transaction cut short by a crash is rolled back on the next open, never read as a
-half frame. A reset starts a new episode: one transaction drops the frames and records the new config.
+durable before `ingest` returns. A durable commit costs what the disk's flush costs either way
+(bench/journal.py, this machine: medians of 1.1-6 ms for SQLite and 2.7-4.1 ms for a JSONL line with
+flush + fsync, varying with the machine's load), so SQLite was picked for what it adds: a transaction torn
+by a crash is rolled back on the next open, never read back as half a frame, and a reset (drop the frames,
+record the new config) is one atomic transaction.
 """
 
 from __future__ import annotations
