@@ -2,7 +2,7 @@
 visuals, and the time to record an observation phase.
 
 `render` times one camera image (the shoulder camera: scene render update, capture, read-back) and one full
-recorded frame (shoulder + wrist RGB with segmentation, as `occ4m record` does), over the frames of a T1
+recorded frame (shoulder + wrist RGB, shoulder segmentation, as `occ4m record` does), over the frames of a T1
 observation phase. `record` times `record_episode` per episode (env built once per task, not counted) and
 extrapolates the paper's 8 conditions x 50 seeds from the median. Medians throughout.
 """
@@ -37,14 +37,14 @@ def bench_render(lowpoly: bool, frames: int) -> dict[str, float]:
     n = u.num_frames
     u.set_frame(0)
     _shoulder_image(u)  # warm-up (shader compilation, first upload)
-    u.render_frame(segmentation=True)
+    u.render_frame(segmentation=("shoulder",))
     image_ms, frame_ms = [], []
     for k in range(frames):
         u.set_frame(k % n)
         t0 = time.perf_counter()
         rgb = _shoulder_image(u)
         t1 = time.perf_counter()
-        u.render_frame(segmentation=True)
+        u.render_frame(segmentation=("shoulder",))
         t2 = time.perf_counter()
         image_ms.append((t1 - t0) * 1e3)
         frame_ms.append((t2 - t1) * 1e3)
@@ -83,7 +83,7 @@ def main() -> None:
     args = parser.parse_args()
 
     print(
-        "| Panda visuals | shoulder image median (ms) | recorded frame, 2 cameras + seg. (ms) | env build (s) |"
+        "| Panda visuals | shoulder image median (ms) | recorded frame, 2 cameras + shoulder seg. (ms) | env build (s) |"
     )
     print("|---|---:|---:|---:|")
     for lowpoly in (True, False):

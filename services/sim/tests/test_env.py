@@ -52,7 +52,7 @@ def test_render_smoke(t1_env: Any) -> None:
 
 def test_calibration_matches_segmentation(t1_env: Any) -> None:
     """Each object's true centre, projected with the reported K and world_to_camera, lands on a pixel of that
-    object in the actor segmentation, in every frame of the observation phase (camera moving in T1c too)."""
+    object in the actor segmentation, in every frame of the observation phase."""
     for seed in (0, 1):
         t1_env.reset(seed=seed)
         u = t1_env.unwrapped
@@ -60,7 +60,7 @@ def test_calibration_matches_segmentation(t1_env: Any) -> None:
         ids = u.seg_ids(names)
         for i in range(u.num_frames):
             u.set_frame(i)
-            cam = u.render_frame(segmentation=True)["shoulder"]
+            cam = u.render_frame(segmentation=["shoulder"])["shoulder"]
             poses = u.object_poses(names)
             for name, sid, pose in zip(names, ids, poses, strict=True):
                 if not np.isfinite(u.script.positions[i, names.index(name)]).all():

@@ -115,7 +115,7 @@ def record_episode(env: Any, task: str, seed: int, out: str | Path) -> Path:
     frames: dict[str, list[np.ndarray]] = {k: [] for k in FRAME_KEYS if k not in computed}
     for i in range(n):
         u.set_frame(i)
-        shot = u.render_frame(segmentation=True)
+        shot = u.render_frame(segmentation=("shoulder",))
         for cam in ("shoulder", "wrist"):
             frames[f"{cam}_rgb"].append(shot[cam]["rgb"])
             frames[f"{cam}_K"].append(shot[cam]["K"])

@@ -9,6 +9,7 @@ the last frame every object rests on its support, so physics can run on from ``g
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -390,21 +391,24 @@ class BaseTaskEnv(BaseEnv):
             actor.set_linear_velocity(torch.zeros((1, 3)))
             actor.set_angular_velocity(torch.zeros((1, 3)))
 
-    def render_frame(self, segmentation: bool = True) -> dict[str, dict[str, np.ndarray]]:
-        """RGB (+ actor segmentation) and calibration of every robot camera in the current state."""
+    def render_frame(self, segmentation: bool | Collection[str] = True) -> dict[str, dict[str, np.ndarray]]:
+        """RGB and calibration of every robot camera in the current state, with the actor segmentation
+        (``per_scene_id`` per pixel) of every camera (``True``) or of the named ones. Reading a segmentation
+        back costs about as much as rendering on lavapipe, so ask only for those needed."""
         self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
         out: dict[str, dict[str, np.ndarray]] = {}
         for sensor in self.scene.sensors.values():
             sensor.capture()
         for name, sensor in self.scene.sensors.items():
-            obs = sensor.get_obs(rgb=True, depth=False, position=False, segmentation=segmentation)
+            seg = segmentation if isinstance(segmentation, bool) else name in segmentation
+            obs = sensor.get_obs(rgb=True, depth=False, position=False, segmentation=seg)
             params = sensor.get_params()
             item = {
                 "rgb": obs["rgb"][0].cpu().numpy().astype(np.uint8),
                 "K": params["intrinsic_cv"][0].cpu().numpy().astype(np.float64),
                 "world_to_camera": params["extrinsic_cv"][0].cpu().numpy().astype(np.float64),
             }
-            if segmentation:
+            if seg:
                 item["segmentation"] = obs["segmentation"][0, ..., 0].cpu().numpy()
             out[name] = item
         return out
