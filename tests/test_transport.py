@@ -1,0 +1,157 @@
+"""occ4m.transport: configuration from environment and flags, the key table of DESIGN.md, the camera
+frame encoding, and liveliness through a router (real sessions on loopback, multicast off)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from occ4m import transport
+from occ4m.perception.pipeline import Perception
+from occ4m.perception.service import PerceptionService
+from occ4m.schemas import CameraInfo, DetectionFrame
+
+DESIGN = Path(__file__).resolve().parents[2] / "shared" / "DESIGN.md"
+CAMERA = CameraInfo(
+    name="shoulder",
+    width=64,
+    height=48,
+    K=[[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]],
+    world_to_camera=[[1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.8]],
+)
+
+
+def test_config_comes_from_the_environment_and_flags_override_it() -> None:
+    env = {
+        "OCC4M_ZENOH_MODE": "client",
+        "OCC4M_ZENOH_CONNECT": "tcp/10.0.0.2:7447, tcp/10.0.0.3:7447",
+        "OCC4M_ZENOH_MULTICAST": "0",
+        "OCC4M_ROBOT": "robot3",
+    }
+    cfg = transport.TransportConfig.from_env(env)
+    assert (cfg.mode, cfg.connect, cfg.multicast, cfg.robot) == (
+        "client",
+        ("tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"),
+        False,
+        "robot3",
+    )
+    assert transport.TransportConfig.from_env({}) == transport.TransportConfig()
+    assert transport.TransportConfig().robot == "robot0"
+    parser = argparse.ArgumentParser()
+    transport.add_arguments(parser)
+    args = parser.parse_args(["--mode", "peer", "--listen", "tcp/127.0.0.1:7500", "--robot", "r9"])
+    over = transport.from_args(args, env)
+    assert (over.mode, over.listen, over.robot, over.connect) == (
+        "peer",
+        ("tcp/127.0.0.1:7500",),
+        "r9",
+        cfg.connect,
+    )
+    assert transport.TransportConfig.from_env(cfg.env()) == cfg
+    conf = json.loads(cfg.zenoh_config().get_json("scouting/multicast/enabled"))
+    assert conf is False
+    with pytest.raises(ValueError, match="zenoh mode"):
+        transport.TransportConfig(mode="bridge")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="robot namespace"):
+        transport.TransportConfig(robot="a/b")
+
+
+@pytest.mark.skipif(not DESIGN.exists(), reason="shared/DESIGN.md is not beside the checkout")
+def test_key_builders_mirror_the_design_key_table() -> None:
+    table = re.findall(r"^\| `(occ4m/<robot>/[^`]+)`", DESIGN.read_text(), flags=re.M)
+    keys = transport.Keys("<robot>".strip("<>"))
+    built = {
+        keys.camera_frame("<camera>".strip("<>")),
+        keys.detections,
+        keys.snapshot,
+        keys.events,
+        keys.history,
+        keys.plan,
+        keys.cue,
+        keys.alive("<service>".strip("<>")),
+    }
+    assert {re.sub(r"<(\w+)>", r"\1", k) for k in table} == built
+
+
+def test_frames_round_trip_and_bad_frames_are_refused_with_a_reason() -> None:
+    rgb = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    depth = np.full((48, 64), 812, np.uint16)
+    for encoding in ("rgb8", "png"):
+        payload, attachment = transport.encode_frame(rgb, CAMERA, 1.5, 7, encoding=encoding, depth_mm=depth)
+        header, back, back_depth = transport.decode_frame(payload, attachment)
+        assert (header.t, header.frame, header.camera) == (1.5, 7, CAMERA)
+        assert np.array_equal(back, rgb) and np.array_equal(back_depth, depth)
+    payload, attachment = transport.encode_frame(rgb, CAMERA, 0.0, 0)
+    with pytest.raises(transport.FrameError, match="expected 64x48x3"):
+        transport.decode_frame(payload[:-1], attachment)
+    with pytest.raises(transport.FrameError, match="attachment"):
+        transport.decode_frame(payload, None)
+    with pytest.raises(transport.FrameError, match=r"camera\.K"):
+        bad = json.loads(attachment)
+        bad["camera"]["K"] = [[0, 0, 0], [0, 1, 0], [0, 0, 1]]
+        transport.decode_frame(payload, json.dumps(bad).encode())
+    with pytest.raises(transport.FrameError, match="does not fit"):
+        transport.encode_frame(rgb[:10], CAMERA, 0.0, 0)
+
+
+def test_perception_service_publishes_a_frame_per_image_and_counts_bad_ones() -> None:
+    port = transport.free_port()
+    router = transport.TransportConfig.loopback(port, mode="router").open()
+    cfg = transport.TransportConfig.loopback(port)
+    per_s, cam_s = cfg.open(), cfg.open()
+    keys = cfg.keys()
+    service = PerceptionService(per_s, keys, Perception(vocabulary=["red cube"]))
+    got: list[DetectionFrame] = []
+    two = threading.Event()
+
+    def on_detections(sample: zenoh.Sample) -> None:
+        got.append(DetectionFrame.model_validate_json(sample.payload.to_bytes()))
+        if len(got) == 2:
+            two.set()
+
+    try:
+        cam_s.declare_subscriber(keys.detections, on_detections)
+        with transport.AliveWatcher(cam_s, keys) as watcher:
+            service.declare_alive()
+            assert watcher.wait(["perception"], 10)
+        publisher = transport.reliable_publisher(cam_s, keys.camera_frame("shoulder"))
+        image = np.zeros((48, 64, 3), np.uint8)
+        image[20:30, 25:35] = (220, 20, 20)  # a red square on black
+        payload, attachment = transport.encode_frame(image, CAMERA, 0.0, 0)
+        publisher.put(payload, attachment=attachment)
+        publisher.put(b"\x00" * 10, attachment=attachment)  # truncated: refused, counted
+        publisher.put(payload)  # no header: refused, counted
+        payload, attachment = transport.encode_frame(image, CAMERA, 0.1, 1)
+        publisher.put(payload, attachment=attachment)
+        assert two.wait(20)
+        assert [f.frame for f in got] == [0, 1] and all(f.camera == CAMERA for f in got)
+        assert service.rejected == {"invalid_frame": 2} and service.accepted == 2
+    finally:
+        service.close()
+        for s in (cam_s, per_s, router):
+            s.close()
+
+
+def test_liveliness_tokens_come_and_go_with_their_sessions() -> None:
+    port = transport.free_port()
+    router = transport.TransportConfig.loopback(port, mode="router").open()
+    cfg = transport.TransportConfig.loopback(port)
+    a, b = cfg.open(), cfg.open()
+    keys = cfg.keys()
+    try:
+        with transport.AliveWatcher(a, keys) as watcher:
+            token = transport.declare_alive(b, keys, "memory")  # alive while referenced
+            assert watcher.wait(["memory"], 10)
+            b.close()
+            assert watcher.wait(["memory"], 10, gone=True), token
+            assert not transport.wait_alive(a, keys, ["planner"], timeout=0.2)
+    finally:
+        a.close()
+        router.close()
