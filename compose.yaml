@@ -6,7 +6,8 @@
 #
 # Variables (compose interpolation, also honoured by `occ4m up`): OCC4M_ROBOT, OCC4M_ROUTER_PORT,
 # OCC4M_MEMORY_PORT, OCC4M_EPISODE (a recorded episode for sim; else OCC4M_SIM_TASK / OCC4M_SIM_SEED are
-# recorded on first use), OCC4M_GOAL (executor: plan this goal once the episode has been observed).
+# recorded on first use), OCC4M_GOAL and OCC4M_PLAN_AT_FRAME (executor: plan this goal once the memory has
+# folded in that frame, e.g. the episode's last one; -1: as soon as it holds a track).
 version: "3.8"
 
 x-fabric: &fabric
@@ -95,12 +96,12 @@ services:
       context: .
       dockerfile: services/executor/Dockerfile
     image: occ4m/executor
-    command: ["occ4m", "serve", "executor", "--goal", "${OCC4M_GOAL:-}"]
+    command: ["occ4m", "serve", "executor", "--goal", "${OCC4M_GOAL:-}", "--plan-at-frame", "${OCC4M_PLAN_AT_FRAME:--1}"]
     environment:
       <<: *fabric
     depends_on: [router, memory, planner]
     x-local:
-      command: ["occ4m", "serve", "executor", "--goal", "${OCC4M_GOAL:-}"]
+      command: ["occ4m", "serve", "executor", "--goal", "${OCC4M_GOAL:-}", "--plan-at-frame", "${OCC4M_PLAN_AT_FRAME:--1}"]
       environment:
         <<: *local-fabric
 

@@ -3,7 +3,7 @@ the live memory and publishes every cue update.
 
     subscribes   occ4m/<robot>/memory/snapshot         the live memory (validated; the newest is kept)
                  occ4m/<robot>/camera/<camera>/frame   only the CameraFrame header: time and calibration
-    queries      occ4m/<robot>/planner/plan            once, with `--goal`, when the memory first holds a track
+    queries      occ4m/<robot>/planner/plan            once, with `--goal`, at `--plan-at-frame` (or first track)
     publishes    occ4m/<robot>/executor/cue            one Cue per camera frame while a step is active,
                                                        congestion control BLOCK (no cue is ever dropped)
     liveliness   occ4m/<robot>/@alive/executor
@@ -196,7 +196,10 @@ def main(argv: Sequence[str]) -> int:
         asked = threading.Event()
 
         def plan_once(snapshot: MemorySnapshot) -> None:
-            if snapshot.objects and not asked.is_set():
+            ready = (
+                snapshot.objects if args.plan_at_frame < 0 else (snapshot.frame or 0) >= args.plan_at_frame
+            )
+            if ready and not asked.is_set():
                 asked.set()
                 threading.Thread(target=ask, daemon=True).start()
 
