@@ -8,7 +8,8 @@ every evaluable object-frame (resting, whole in view, nothing hovering over it; 
 against the episodes' `object_poses`, with misses and unexplained detections counted.
 
 Recordings: `--recordings DIR` (e.g. made with `occ4m record --task all --seeds 2-9 --out DIR`); by
-default the test cache `.cache/test-recordings/<newest>` that the session fixture `recordings` fills.
+default the test cache `.cache/test-recordings/<newest>` that the session fixture `recordings` fills, or,
+when there is none, two seeds of every task recorded once into `.cache/bench-recordings`.
 Figure (`--figure`, default `out/bench/perception.png`): one frame per task, ground truth and detections.
 """
 
@@ -150,8 +151,13 @@ def main() -> int:
     parser.add_argument("--figure", type=Path, default=ROOT / "out" / "bench" / "perception.png")
     args = parser.parse_args()
     folder = args.recordings or default_recordings()
-    if folder is None or not list_episodes(folder):
-        print("no recordings: run `occ4m record --task all --seeds 0-1 --out DIR` and pass --recordings DIR")
+    if folder is None:  # a fresh checkout: record two seeds of every task once (a few minutes)
+        from occ4m.sim.record import record_many
+
+        folder = ROOT / ".cache" / "bench-recordings"
+        record_many(["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"], [0, 1], folder, jobs=2)
+    if not list_episodes(folder):
+        print(f"no recorded episodes in {folder} (occ4m record --task all --seeds 0-1 --out DIR)")
         return 1
     episodes = [load_episode(p) for p in list_episodes(folder)]
     where = one_core()
