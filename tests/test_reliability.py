@@ -22,7 +22,7 @@ import zenoh
 
 from occ4m import transport
 from occ4m.memory.synthetic import LABELS, look_at, scene
-from occ4m.memory.tracker import Memory
+from occ4m.memory.tracker import EVENT_LOG_SIZE, Memory
 from occ4m.schemas import DetectionFrame
 
 pytestmark = pytest.mark.slow
@@ -362,7 +362,8 @@ SOAK_HZ = 200.0
 def test_soak_10000_frames_at_200_hz_bounded_memory_and_no_cue_lost(fabric, tmp_path):
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"steps": [{"skill": "pick", "target": {"track_id": "obj-0"}}]}))
-    memory = fabric.spawn("memory", *memory_args(fabric)[1])
+    http_port, args = memory_args(fabric)
+    memory = fabric.spawn("memory", *args)
     executor = fabric.spawn("executor", "--plan", str(plan), "--camera", TINY.name)
     fabric.wait_alive("memory", "executor")
     snapshots, cues = Snapshots(fabric), Cues(fabric)
@@ -399,6 +400,9 @@ def test_soak_10000_frames_at_200_hz_bounded_memory_and_no_cue_lost(fabric, tmp_
     assert [c["frame"] for c in got] == list(range(first_frame, SOAK_FRAMES))
     # a fixed scene's history stays the size of the scene; the processes do not keep growing
     assert len(json.loads(last)["objects"]) == 6 and set(sizes) == {6}
+    # what does grow is the event log (a reappearance per dropout), and it is bounded
+    events = httpx.get(f"http://127.0.0.1:{http_port}/events", timeout=30).json()
+    assert len(events) <= EVENT_LOG_SIZE
     for name, series in rss.items():
         growth = series[-1] - series[1]
         assert growth < 25.0, f"{name} RSS grew {growth:.1f} MB over the soak: {series}"
@@ -409,6 +413,7 @@ def test_soak_10000_frames_at_200_hz_bounded_memory_and_no_cue_lost(fabric, tmp_
         "cues": len(got),
         "rss_mb": {k: [round(v, 1) for v in s] for k, s in rss.items()},
         "tracks": sizes,
+        "events_kept": len(events),
     }
     print(json.dumps(report))
     (tmp_path / "soak.json").write_text(json.dumps(report))
