@@ -6,8 +6,10 @@
 
 The vocabulary and object heights come from the config (`--config`), `--vocabulary`/`--heights`, or an
 episode's episode.json (`--episode`). A frame that cannot be decoded or perceived is logged and counted,
-never published, and never stops the service. Frames are handled in arrival order, one at a time, so the
-detections stream keeps the camera stream's order (the memory requires t never to decrease).
+never published, and never stops the service. Frames are queued by the Zenoh callback and perceived on a
+worker thread in arrival order, one at a time, so the detections stream keeps the camera stream's order
+(the memory requires t never to decrease); `--frames latest` skips the frames a slow detector could not
+keep up with (a live camera), `--frames all` (default) perceives every one (recordings).
 """
 
 from __future__ import annotations
@@ -16,10 +18,11 @@ import argparse
 import json
 import logging
 import threading
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from statistics import median
+from typing import Literal
 
 import zenoh
 
@@ -41,13 +44,20 @@ class PerceptionService:
         keys: transport.Keys,
         perception: Perception,
         camera: str = "shoulder",
+        frames: Literal["all", "latest"] = "all",
     ) -> None:
         self.session, self.keys, self.perception = session, keys, perception
+        self.frames = frames
         self.accepted = 0
+        self.skipped = 0
         self.rejected: Counter[str] = Counter()
         self.on_detections: list[Callable[[DetectionFrame], None]] = []
-        self._lock = threading.Lock()
+        self._pending: deque[tuple[bytes, bytes | None]] = deque()
+        self._cond = threading.Condition()
+        self._closing = False
         self._publisher = transport.reliable_publisher(session, keys.detections)
+        self._worker = threading.Thread(target=self._work, name="occ4m-perception", daemon=True)
+        self._worker.start()
         self._subscriber = session.declare_subscriber(keys.camera_frame(camera), self._on_frame)
         self._token: zenoh.LivelinessToken | None = None
 
@@ -55,31 +65,57 @@ class PerceptionService:
         self._token = transport.declare_alive(self.session, self.keys, "perception")
 
     def _on_frame(self, sample: zenoh.Sample) -> None:
+        """Zenoh's callback only queues the frame: a slow detector must never hold up the link (a router
+        closes a link that stays blocked for seconds)."""
         attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+        with self._cond:
+            if self.frames == "latest" and self._pending:
+                self.skipped += len(self._pending)
+                self._pending.clear()
+            self._pending.append((sample.payload.to_bytes(), attachment))
+            self._cond.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._cond:
+                while not self._pending and not self._closing:
+                    self._cond.wait()
+                if not self._pending:
+                    return
+                payload, attachment = self._pending.popleft()
+            self.handle(payload, attachment)
+
+    def handle(self, payload: bytes, attachment: bytes | None) -> DetectionFrame | None:
+        """Perceive one frame sample and publish its DetectionFrame; None (counted) for a bad frame."""
         try:
-            header, rgb, depth = transport.decode_frame(sample.payload.to_bytes(), attachment)
-            with self._lock:
-                detections = self.perception.perceive_frame(rgb, header.camera, header.t, header.frame, depth)
+            header, rgb, depth = transport.decode_frame(payload, attachment)
+            detections = self.perception.perceive_frame(rgb, header.camera, header.t, header.frame, depth)
         except (transport.FrameError, ImageError) as exc:
             self._reject("invalid_frame", str(exc))
-            return
+            return None
         except Exception as exc:  # a detector failure must not stop the stream
             log.exception("perception failed on a frame")
             self._reject("perception_error", f"{type(exc).__name__}: {exc}")
-            return
-        self._publisher.put(detections.model_dump_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
+            return None
         self.accepted += 1
+        self._publisher.put(detections.model_dump_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
         for hook in list(self.on_detections):
             hook(detections)
+        return detections
 
     def _reject(self, reason: str, detail: str) -> None:
         self.rejected[reason] += 1
         log.warning("frame rejected (%s): %s", reason, detail)
 
     def close(self) -> None:
+        """Stop taking frames, finish those already queued, then leave the fabric."""
         if self._token is not None:
             self._token.undeclare()
         self._subscriber.undeclare()
+        with self._cond:
+            self._closing = True
+            self._cond.notify()
+        self._worker.join(timeout=30)
         self._publisher.undeclare()
 
 
@@ -124,6 +160,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--vocabulary", action="append", help="noun phrases, comma-separated")
     parser.add_argument("--heights", help='object heights as JSON, e.g. {"red cube": 0.02}')
     parser.add_argument("--camera", default="shoulder", help="camera to perceive (default shoulder)")
+    parser.add_argument(
+        "--frames",
+        choices=("all", "latest"),
+        default="all",
+        help="all: perceive every frame in order (recordings); latest: skip frames a slow detector missed",
+    )
     transport.add_arguments(parser)
     return parser.parse_args(list(argv))
 
@@ -142,7 +184,7 @@ def main(argv: Sequence[str]) -> int:
     except zenoh.ZError as exc:
         log.error("cannot join the Zenoh fabric (%s): %s", cfg.mode, exc)
         return 1
-    service = PerceptionService(session, cfg.keys(), perception, args.camera)
+    service = PerceptionService(session, cfg.keys(), perception, args.camera, args.frames)
     service.declare_alive()
     log.info(
         "perception on %s (%d phrases)", cfg.keys().camera_frame(args.camera), len(perception.vocabulary)
@@ -152,5 +194,10 @@ def main(argv: Sequence[str]) -> int:
     finally:
         service.close()
         session.close()
-    log.info("perception stopped after %d frames (%s rejected)", service.accepted, dict(service.rejected))
+    log.info(
+        "perception stopped after %d frames (%d skipped, %s rejected)",
+        service.accepted,
+        service.skipped,
+        dict(service.rejected),
+    )
     return 0
