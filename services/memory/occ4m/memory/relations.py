@@ -42,24 +42,27 @@ def observe_motion(
     rest pose starts there, so a later departure opens a new event. Returns (onsets, ends) as track indices.
     """
     moving = table.moving[idx]
-    resting_idx, resting_p = idx[~moving], p[~moving]
-    rest = table.rest_sum[resting_idx] / table.rest_count[resting_idx, None]
-    departure = np.linalg.norm(resting_p - rest, axis=1)
+    any_moving = bool(moving.any())
+    rest_sum, rest_count = table.rest_sum[idx], table.rest_count[idx]
+    rest = rest_sum / rest_count[:, None]
+    departure = _norm(p - rest)
     onset = departure > config.motion_onset_m
-    settle = departure <= config.rest_m  # detections of an object starting to move do not bias its rest pose
-    table.rest_sum[resting_idx[settle]] += resting_p[settle]
-    table.rest_count[resting_idx[settle]] += 1
-    onsets = resting_idx[onset].tolist()
-    for i, pre in zip(onsets, rest[onset].tolist(), strict=True):
-        table.motion_events[i].append(MotionRecord(start=t, pre_motion_position=(pre[0], pre[1], pre[2])))
-    table.moving[resting_idx[onset]] = True
-    table.still[resting_idx[onset]] = 0
-
-    moving_idx = idx[moving]
-    step = np.linalg.norm(p[moving] - previous[moving], axis=1)
-    still = np.where(step < config.rest_m, table.still[moving_idx] + 1, 0)
-    table.still[moving_idx] = still
-    ends = moving_idx[still >= config.rest_frames].tolist()
+    settle = departure <= config.rest_m  # an object starting to move does not bias its rest pose
+    if any_moving:  # both rules are for resting tracks
+        onset &= ~moving
+        settle &= ~moving
+    table.rest_sum[idx] = np.where(settle[:, None], rest_sum + p, rest_sum)
+    table.rest_count[idx] = rest_count + settle
+    onsets = idx[onset].tolist()
+    if onsets:
+        for i, pre in zip(onsets, rest[onset].tolist(), strict=True):
+            table.motion_events[i].append(MotionRecord(start=t, pre_motion_position=(pre[0], pre[1], pre[2])))
+        table.moving[onsets] = True  # `still` is 0 already: a resting track's count is always 0
+    if not any_moving:
+        return onsets, []
+    still = np.where(moving & (_norm(p - previous) < config.rest_m), table.still[idx] + 1, 0)
+    table.still[idx] = still
+    ends = idx[moving & (still >= config.rest_frames)].tolist()
     for i in ends:
         event = table.motion_events[i][-1]
         x, y, z = table.position[i].tolist()
@@ -68,11 +71,19 @@ def observe_motion(
     return onsets, ends
 
 
-def nearest_cover(table: TrackTable, i: int, covers: IntArray, radius: float) -> int | None:
-    """Containment: the nearest cover track within `radius` (planar) of track i's last pose, if any."""
-    covers = covers[covers != i]
-    if covers.size == 0:
-        return None
-    d = np.hypot(*(table.position[covers, :2] - table.position[i, :2]).T)
-    k = int(np.argmin(d))
-    return int(covers[k]) if d[k] <= radius else None
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Row lengths, as `np.linalg.norm(v, axis=1)` computes them, without its dispatch."""
+    return np.sqrt(np.add.reduce(v * v, axis=1))
+
+
+def nearest_covers(table: TrackTable, rows: list[int], radius: float) -> list[int | None]:
+    """Containment: for each of the tracks `rows` (none of them a cover), the nearest cover track within
+    `radius` (planar) of its last pose, if any."""
+    if not table.cover_rows or not rows:
+        return [None] * len(rows)
+    covers = np.array(table.cover_rows)
+    diff = table.position[covers, None, :2] - table.position[rows, :2]
+    d = np.hypot(diff[..., 0], diff[..., 1])
+    nearest = d.argmin(axis=0)
+    within = d[nearest, np.arange(len(rows))] <= radius
+    return [int(covers[k]) if ok else None for k, ok in zip(nearest.tolist(), within.tolist(), strict=True)]

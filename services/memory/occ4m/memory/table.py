@@ -19,6 +19,8 @@ class TrackTable:
         self.ids: list[str] = []
         self.labels: list[str] = []
         self.motion_events: list[list[MotionRecord]] = []
+        self.cover_rows: list[int] = []  # rows of the tracks whose label is a cover label
+        self.contained: set[int] = set()  # rows with a containment edge (`cover` != NO_COVER)
         self._alloc(capacity)
 
     def _alloc(self, capacity: int) -> None:
@@ -60,6 +62,8 @@ class TrackTable:
         self.cover[i] = NO_COVER
         self.label_id[i] = label_id
         self.is_cover[i] = is_cover
+        if is_cover:
+            self.cover_rows.append(i)
         self.start_rest(i)
         return i
 

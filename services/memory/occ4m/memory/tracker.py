@@ -19,6 +19,7 @@ This is exactly per-class gated Hungarian assignment, at a cost that grows with 
 from __future__ import annotations
 
 from collections import deque
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -29,9 +30,10 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from occ4m.geometry import Calibration, project_points
-from occ4m.memory.relations import nearest_cover, observe_motion
+from occ4m.memory.relations import nearest_covers, observe_motion
 from occ4m.memory.table import MISSING, NO_COVER, OUT_OF_VIEW, STATE_NAMES, VISIBLE, TrackTable
-from occ4m.schemas import DetectionFrame, EventKind, MemoryConfig, MemoryEvent, MemorySnapshot
+from occ4m.schemas import CameraInfo, DetectionFrame, EventKind, MemoryConfig, MemoryEvent, MemorySnapshot
+from occ4m.schemas.types import MAX_COORDINATE_M
 
 #: Cost standing for "not a candidate" inside an ambiguous piece; exceeds any sum of gated distances.
 _INFEASIBLE = 1e6
@@ -41,6 +43,9 @@ _DENSE_PAIRS = 4096
 EVENT_LOG_SIZE = 10_000
 
 _JSON = TypeAdapter(dict[str, Any])
+_EMPTY = np.zeros(0, np.int64)
+#: Time steps (s) from which a velocity between two validated world points cannot overflow.
+_SAFE_DT = 4 * MAX_COORDINATE_M / float(np.finfo(np.float64).max)
 
 
 class FrameRejected(ValueError):
@@ -60,6 +65,8 @@ class Memory:
         self._frame: int | None = None
         self._events: deque[MemoryEvent] = deque(maxlen=EVENT_LOG_SIZE)
         self._next_seq = 0
+        self._camera_key: tuple[Any, ...] | None = None
+        self._camera: tuple[Calibration, np.ndarray]
 
     # -- reading -------------------------------------------------------------------------------------------
 
@@ -125,45 +132,46 @@ class Memory:
         points, labels = self._checked(frame)
         cfg, tb, t, k = self.config, self._table, frame.t, frame.frame
         events: list[MemoryEvent] = []
-        n = tb.n
-        det_label = np.fromiter((self._label_id(lb) for lb in labels), np.int64, len(labels))
+        n, m = tb.n, len(labels)
+        ids = self._label_ids
+        det_label = [ids.setdefault(lb, len(ids)) for lb in labels]
 
-        pred = (
-            tb.position[:n]
-            + tb.velocity[:n] * np.minimum(t - tb.last_seen[:n], cfg.prediction_horizon_s)[:, None]
-        )
-        contained = np.flatnonzero(tb.cover[:n] != NO_COVER)
-        pred[contained] = tb.position[tb.cover[contained]]  # a contained object moves with its cover
-        rows, cols = self._associate(pred, tb.label_id[:n], points, det_label)
-
+        if n:
+            ahead = np.minimum(t - tb.last_seen[:n], cfg.prediction_horizon_s)
+            pred = tb.position[:n] + tb.velocity[:n] * ahead[:, None]
+            if tb.contained:  # a contained object moves with its cover
+                inside = sorted(tb.contained)
+                pred[inside] = tb.position[tb.cover[inside]]
+            rows, cols = self._associate(pred, tb.label_id[:n], points, det_label)
+        else:
+            rows = cols = _EMPTY
         if rows.size:
             self._observe(rows, points[cols], t, k, events)
-        is_new = np.ones(len(labels), bool)
-        is_new[cols] = False
-        for j in np.flatnonzero(is_new).tolist():
-            lb = labels[j]
-            i = tb.add(f"obj-{tb.n}", lb, int(det_label[j]), lb in self._covers, points[j], t)
-            self._emit(events, "track_created", i, t, k)
 
-        missed = np.ones(n, bool)
-        missed[rows] = False
-        missed_idx = np.flatnonzero(missed)
-        if missed_idx.size:
-            seen = self._in_view(pred[missed_idx], frame)
-            tb.misses[missed_idx] += 1
-            tb.state[missed_idx] = np.where(seen, MISSING, OUT_OF_VIEW)
-            candidates = missed_idx[
-                seen
-                & (tb.misses[missed_idx] == 1)
-                & (tb.cover[missed_idx] == NO_COVER)
-                & ~tb.is_cover[missed_idx]
+        if rows.size < m:  # unmatched detections open tracks
+            is_new = np.ones(m, bool)
+            is_new[cols] = False
+            created = [
+                tb.add(f"obj-{tb.n}", labels[j], det_label[j], labels[j] in self._covers, points[j], t)
+                for j in np.flatnonzero(is_new).tolist()
             ]
-            if candidates.size:
-                covers = np.flatnonzero(tb.is_cover[: tb.n])
-                for i in candidates.tolist():
-                    c = nearest_cover(tb, i, covers, cfg.containment_m)
+            self._emit_many(events, "track_created", created, t, k)
+
+        if rows.size < n:  # unmatched tracks are retained and record a miss
+            missed = np.ones(n, bool)
+            missed[rows] = False
+            missed_idx = np.flatnonzero(missed)
+            seen = self._in_view(pred[missed_idx], frame)
+            misses = tb.misses[missed_idx]
+            tb.misses[missed_idx] = misses + 1
+            tb.state[missed_idx] = np.where(seen, MISSING, OUT_OF_VIEW)
+            if tb.cover_rows:
+                # Containment starts at a track's first miss in view; a contained track has missed before.
+                candidates = missed_idx[seen & (misses == 0) & ~tb.is_cover[missed_idx]].tolist()
+                for i, c in zip(candidates, nearest_covers(tb, candidates, cfg.containment_m), strict=True):
                     if c is not None:
                         tb.cover[i] = c
+                        tb.contained.add(i)
                         self._emit(events, "containment", i, t, k, cover_id=tb.ids[c])
         self._t, self._frame = t, k
         return events
@@ -181,7 +189,8 @@ class Memory:
             if unknown:
                 raise FrameRejected(f"unknown labels {unknown}; this memory accepts {sorted(self._allowed)}")
         if self.config.coordinates == "world":
-            return np.array([d.position for d in dets], dtype=np.float64).reshape(-1, 3), labels
+            flat = chain.from_iterable([d.position for d in dets])  # each a validated [x, y, z]
+            return np.fromiter(flat, np.float64, 3 * len(dets)).reshape(-1, 3), labels
         w, h = frame.camera.width, frame.camera.height
         points = np.zeros((len(dets), 3))
         for j, d in enumerate(dets):
@@ -190,37 +199,33 @@ class Memory:
             points[j, :2] = d.pixel[0] / w, d.pixel[1] / h
         return points, labels
 
-    def _label_id(self, label: str) -> int:
-        return self._label_ids.setdefault(label, len(self._label_ids))
-
     def _associate(
-        self, pred: np.ndarray, track_label: np.ndarray, obs: np.ndarray, det_label: np.ndarray
+        self, pred: np.ndarray, track_label: np.ndarray, obs: np.ndarray, det_label: list[int]
     ) -> tuple[np.ndarray, np.ndarray]:
         """Per-class Hungarian assignment on planar distance, gated at `gate_m` around the predictions.
         Returns matched (track rows, detection columns)."""
         n, m = len(pred), len(obs)
-        empty = np.zeros(0, np.int64)
         if n == 0 or m == 0:
-            return empty, empty
-        gate = self.config.gate_m
+            return _EMPTY, _EMPTY
+        gate, labels = self.config.gate_m, np.array(det_label, np.int64)
         if n * m <= _DENSE_PAIRS:
-            diff = pred[:, None, :2] - obs[None, :, :2]
-            dist = np.hypot(diff[..., 0], diff[..., 1])
-            r, c = np.nonzero((dist <= gate) & (track_label[:, None] == det_label[None, :]))
+            dist = np.hypot(pred[:, 0, None] - obs[:, 0], pred[:, 1, None] - obs[:, 1])
+            r, c = np.nonzero((dist <= gate) & (track_label[:, None] == labels))
             d = dist[r, c]
         else:
             pairs = cKDTree(pred[:, :2]).sparse_distance_matrix(
                 cKDTree(obs[:, :2]), gate, output_type="ndarray"
             )
-            same = track_label[pairs["i"]] == det_label[pairs["j"]]
+            same = track_label[pairs["i"]] == labels[pairs["j"]]
             r, c, d = pairs["i"][same], pairs["j"][same], pairs["v"][same]
             order = np.lexsort((c, r))  # the tree's pair order is not part of the contract
             r, c, d = r[order].astype(np.int64), c[order].astype(np.int64), d[order]
         if r.size == 0:
-            return empty, empty
+            return _EMPTY, _EMPTY
+        rl, cl = r.tolist(), c.tolist()
+        if len(set(rl)) == len(rl) and len(set(cl)) == len(cl):
+            return r, c  # every candidate pair is a piece of its own: one track, one detection
         lone = (np.bincount(r, minlength=n)[r] == 1) & (np.bincount(c, minlength=m)[c] == 1)
-        if lone.all():
-            return r, c
         rows, cols = [r[lone]], [c[lone]]
         ar, ac, ad = r[~lone], c[~lone], d[~lone]
         graph = coo_matrix((np.ones(ar.size), (ar, ac + n)), shape=(n + m, n + m))
@@ -241,27 +246,39 @@ class Memory:
     ) -> None:
         """Detections matched tracks `idx`: the only way a track's `position` changes."""
         tb = self._table
-        previous = tb.position[idx].copy()
+        previous = tb.position[idx]
+        misses = tb.misses[idx]
         dt = t - tb.last_seen[idx]
-        consecutive = (tb.misses[idx] == 0) & (dt > 0)  # constant velocity from consecutive detections only
-        velocity = np.zeros_like(p)
-        with np.errstate(over="ignore", invalid="ignore"):
-            velocity[consecutive] = (p[consecutive] - previous[consecutive]) / dt[consecutive, None]
-        velocity[~np.isfinite(velocity).all(axis=1)] = 0.0  # a subnormal dt gives no usable velocity
-        reappeared = idx[(tb.misses[idx] > 0) | (tb.cover[idx] != NO_COVER)].tolist()
+        tb.velocity[idx] = self._velocity(p - previous, dt, (misses == 0) & (dt > 0))
         tb.position[idx] = p
-        tb.velocity[idx] = velocity
         tb.last_seen[idx] = t
         tb.misses[idx] = 0
         tb.state[idx] = VISIBLE
-        tb.cover[idx] = NO_COVER  # reappearance clears the containment edge
-        for i in reappeared:
-            self._emit(events, "reappearance", i, t, frame)
+        # A contained track has missed at least once (containment starts at a miss), so `misses > 0`
+        # finds every reappearance; reappearance clears the containment edge.
+        reappeared = idx[misses > 0].tolist()
+        if tb.contained:
+            tb.cover[idx] = NO_COVER
+            tb.contained.difference_update(reappeared)
+        if reappeared:
+            self._emit_many(events, "reappearance", reappeared, t, frame)
         onsets, ends = observe_motion(tb, idx, p, previous, t, self.config)
-        for i in onsets:
-            self._emit(events, "motion_onset", i, t, frame)
-        for i in ends:
-            self._emit(events, "motion_end", i, t, frame)
+        if onsets:
+            self._emit_many(events, "motion_onset", onsets, t, frame)
+        if ends:
+            self._emit_many(events, "motion_end", ends, t, frame)
+
+    def _velocity(self, step: np.ndarray, dt: np.ndarray, consecutive: np.ndarray) -> np.ndarray:
+        """Constant velocity from consecutive detections only, else zero. World coordinates are bounded
+        (`MAX_COORDINATE_M`), so with a time step of at least `_SAFE_DT` the quotient is finite; a smaller
+        step, or unbounded image coordinates, may overflow, and a track with no finite velocity gets none."""
+        velocity = np.zeros_like(step)
+        if self.config.coordinates == "world" and not (dt < _SAFE_DT).any():
+            return np.divide(step, dt[:, None], out=velocity, where=consecutive[:, None])
+        with np.errstate(over="ignore", invalid="ignore"):
+            np.divide(step, dt[:, None], out=velocity, where=consecutive[:, None])
+        velocity[~np.isfinite(velocity).all(axis=1)] = 0.0
+        return velocity
 
     def _in_view(self, points: np.ndarray, frame: DetectionFrame) -> np.ndarray:
         """Whether each predicted point lies in front of the frame's camera and inside its image."""
@@ -269,16 +286,19 @@ class Memory:
             return np.asarray(
                 (points[:, 0] >= 0) & (points[:, 0] < 1) & (points[:, 1] >= 0) & (points[:, 1] < 1)
             )
-        calib = Calibration.from_camera(frame.camera)
+        calib, upper = self._calibration(frame.camera)
         pix, depth = project_points(points, calib)
-        with np.errstate(invalid="ignore"):
-            return np.asarray(
-                (depth > 0)
-                & (pix[:, 0] >= -0.5)
-                & (pix[:, 0] < calib.width - 0.5)
-                & (pix[:, 1] >= -0.5)
-                & (pix[:, 1] < calib.height - 0.5)
-            )
+        inside = (pix >= -0.5) & (pix < upper)  # a point behind the camera has a NaN pixel: False
+        return np.asarray((depth > 0) & inside[:, 0] & inside[:, 1])
+
+    def _calibration(self, camera: CameraInfo) -> tuple[Calibration, np.ndarray]:
+        """The camera's Calibration and its image's upper pixel bounds, kept while the camera stays put."""
+        key = (camera.K, camera.world_to_camera, camera.width, camera.height)
+        if self._camera_key != key:
+            calib = Calibration.from_camera(camera)
+            self._camera = calib, np.array([calib.width - 0.5, calib.height - 0.5])
+            self._camera_key = ([r[:] for r in camera.K], [r[:] for r in camera.world_to_camera], *key[2:])
+        return self._camera
 
     def _emit(
         self,
@@ -289,17 +309,47 @@ class Memory:
         frame: int,
         cover_id: str | None = None,
     ) -> None:
+        self._emit_many(events, kind, [i], t, frame, cover_id)
+
+    def _emit_many(
+        self,
+        events: list[MemoryEvent],
+        kind: EventKind,
+        rows: list[int],
+        t: float,
+        frame: int,
+        cover_id: str | None = None,
+    ) -> None:
+        """One event of `kind` per track row, in the order given, with the tracks' current positions."""
         tb = self._table
-        event = MemoryEvent.model_construct(
-            seq=self._next_seq,
-            kind=kind,
-            t=t,
-            frame=frame,
-            track_id=tb.ids[i],
-            label=tb.labels[i],
-            position=[round(x, 6) for x in tb.position[i].tolist()],
-            cover_id=cover_id,
-        )
-        self._next_seq += 1
-        self._events.append(event)
-        events.append(event)
+        for i, position in zip(rows, tb.position[rows].tolist(), strict=True):
+            event = _event(
+                {
+                    "seq": self._next_seq,
+                    "kind": kind,
+                    "t": t,
+                    "frame": frame,
+                    "track_id": tb.ids[i],
+                    "label": tb.labels[i],
+                    "position": [round(x, 6) for x in position],
+                    "cover_id": cover_id,
+                }
+            )
+            self._next_seq += 1
+            self._events.append(event)
+            events.append(event)
+
+
+def _event(fields: dict[str, Any]) -> MemoryEvent:
+    """`MemoryEvent.model_construct(**fields)` for trusted values of all its fields, in declaration order,
+    without its per-field alias and default lookups (the same instance; a test holds them equal)."""
+    event = _new_event(MemoryEvent)
+    _set(event, "__dict__", fields)
+    _set(event, "__pydantic_fields_set__", set(fields))
+    _set(event, "__pydantic_extra__", None)
+    _set(event, "__pydantic_private__", None)
+    return event
+
+
+_new_event = MemoryEvent.__new__
+_set = object.__setattr__
