@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from occ4m.memory.api import create_app
-from occ4m.memory.auth import TOKEN_ENV, TokenAuth
+from occ4m.memory.auth import TOKEN_ENV, TOKEN_FILE_ENV, TokenAuth
 from occ4m.memory.service import HttpServer
 from occ4m.memory.store import MemoryStore
 from occ4m.memory.synthetic import scene
@@ -95,6 +95,14 @@ def test_the_token_comes_from_the_environment_and_flags_win():
     assert TokenAuth.from_env(environ={TOKEN_ENV: TOKEN, "OCC4M_API_PROTECT_READS": "1"}).protect_reads
     with pytest.raises(ValueError, match="at least 16"):
         TokenAuth("short")
+
+
+def test_the_token_can_come_from_a_secrets_file(tmp_path):
+    secret = tmp_path / "token"
+    secret.write_text(TOKEN + "\n")
+    assert TokenAuth.from_env(environ={TOKEN_FILE_ENV: str(secret)}).token == TOKEN
+    with pytest.raises(ValueError, match="cannot read the API token file"):
+        TokenAuth.from_env(environ={TOKEN_FILE_ENV: str(tmp_path / "missing")})
 
 
 def test_the_openapi_spec_declares_the_bearer_scheme_on_reset(guarded: httpx.Client):

@@ -1,6 +1,7 @@
 """Bearer-token access control for the memory's HTTP API, as FastAPI dependencies.
 
-The token comes from config or from the environment (`OCC4M_API_TOKEN`). Mutating endpoints (POST /reset,
+The token comes from config or from the environment (`OCC4M_API_TOKEN`, or a file named by
+`OCC4M_API_TOKEN_FILE`). Mutating endpoints (POST /reset,
 configuration) depend on `TokenAuth.write`: they answer 401 without a matching `Authorization: Bearer
 <token>` header, and also when no token is configured at all, so a deployment that forgot to set one is
 closed, not open. Read endpoints depend on `TokenAuth.read`, which checks the same token only when
@@ -16,12 +17,15 @@ import os
 import secrets
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import HTTPException, Security, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 TOKEN_ENV = "OCC4M_API_TOKEN"
+#: A file holding the token (Docker/Kubernetes secrets), read when OCC4M_API_TOKEN is not set.
+TOKEN_FILE_ENV = "OCC4M_API_TOKEN_FILE"
 PROTECT_READS_ENV = "OCC4M_API_PROTECT_READS"
 
 #: The OpenAPI security scheme every protected route declares (`bearerAuth`).
@@ -53,6 +57,14 @@ class TokenAuth:
         """Explicit arguments (from config or flags) win over the environment."""
         env = os.environ if environ is None else environ
         tok = token if token is not None else (env.get(TOKEN_ENV) or None)
+        if tok is None and env.get(TOKEN_FILE_ENV):
+            path = Path(env[TOKEN_FILE_ENV])
+            try:
+                tok = path.read_text().strip() or None
+            except OSError as exc:
+                raise ValueError(
+                    f"cannot read the API token file {path} ({TOKEN_FILE_ENV}): {exc.strerror}"
+                ) from None
         reads = protect_reads if protect_reads is not None else _truthy(env.get(PROTECT_READS_ENV))
         return cls(tok.strip() if tok else None, reads)
 

@@ -166,7 +166,11 @@ def main(argv: Sequence[str], app_factory: Callable[[MemoryStore], FastAPI] = me
         log.info("memory journal %s: %d frames replayed", args.journal, replay.frames)
     http = app = None
     if args.port >= 0:
-        app = app_factory(store)
+        try:
+            app = app_factory(store)
+        except ValueError as exc:  # e.g. an API token that is too short or an unreadable token file
+            log.error("%s", exc)
+            return 2
         http = HttpServer(app, args.host, args.port)
         try:
             http.start()
