@@ -1,0 +1,180 @@
+"""The memory's output, byte for byte, on varied generated streams and the bundled example stream.
+
+`snapshot_digests.json` holds, per stream, a SHA-256 over every frame's snapshot JSON and the JSON of the
+events the frame caused (or the rejection), recorded from the update step as it stood before it was
+reworked for speed (bench/memory_update.py). Any change in what the memory reports changes a digest.
+The streams exercise every rule: ambiguous same-class pieces (Hungarian), new tracks, misses in and out
+of view, containment under moving covers and reappearance, motion onsets and ends, repeated, subnormal
+and long time steps, rejected frames, the k-d tree candidate path, and image-plane coordinates.
+
+After an intended change of behaviour, regenerate with
+`.venv/bin/python services/memory/tests/test_snapshot_digests.py > services/memory/tests/snapshot_digests.json`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from occ4m.memory import tracker
+from occ4m.memory.tracker import Memory
+from occ4m.schemas import DetectionFrame, MemoryConfig
+
+HERE = Path(__file__).parent
+DIGESTS = HERE / "snapshot_digests.json"
+EXAMPLE = HERE.parents[2] / "examples" / "shuffle.jsonl"
+LABELS = ["red cube", "green cube", "grey cover", "yellow marker"]
+
+#: name -> (seed, objects, frames, coordinates)
+STREAMS: dict[str, tuple[int, int, int, str]] = {
+    **{f"varied-{s}": (s, 4 + 3 * s, 90, "world") for s in range(6)},
+    "crowded": (11, 90, 12, "world"),  # 90 x 80 pairs: the k-d tree path
+    "image-0": (21, 6, 60, "image"),
+    "image-1": (22, 9, 60, "image"),
+}
+
+
+def _camera(eye: list[float], target: list[float]) -> dict[str, Any]:
+    """A 224x224 pinhole looking from `eye` at `target` (OpenCV convention, z up)."""
+    e, g = np.asarray(eye), np.asarray(target)
+    z = (g - e) / np.linalg.norm(g - e)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    K = [[112.0, 0.0, 112.0], [0.0, 112.0, 112.0], [0.0, 0.0, 1.0]]
+    return {
+        "name": "shoulder",
+        "width": 224,
+        "height": 224,
+        "K": K,
+        "world_to_camera": np.hstack([R, (-R @ e)[:, None]]).tolist(),
+    }
+
+
+CAMERAS = [
+    _camera([0.0, -0.5, 0.6], [0.0, 0.0, 0.0]),
+    _camera([0.9, -0.5, 0.6], [0.9, 0.0, 0.0]),
+    _camera([0.0, 0.0, 0.8], [0.0, 0.3, 0.0]),
+]
+
+
+def generated_stream(seed: int, objects: int, frames: int, coordinates: str) -> list[dict[str, Any]]:
+    """Frames as JSON-ready dicts: objects that rest, move, hide (carried by a nearby cover while hidden),
+    come back, stray detections, three camera poses, and irregular time steps."""
+    rng = np.random.default_rng(seed)
+    labels = [LABELS[i] for i in rng.choice(len(LABELS), objects, p=[0.35, 0.2, 0.3, 0.15])]
+    spread = 0.3 if objects < 40 else 1.2
+    pos = np.column_stack([rng.uniform(-spread, spread, (objects, 2)), np.full(objects, 0.02)])
+    for i in range(1, objects, 3):  # same-class neighbours within the gate: ambiguous pieces
+        labels[i], pos[i, :2] = labels[i - 1], pos[i - 1, :2] + rng.uniform(-0.06, 0.06, 2)
+    vel = np.zeros((objects, 3))
+    moving_until = np.zeros(objects, int)
+    hidden_until = np.zeros(objects, int)
+    carrier = np.full(objects, -1)
+    camera, t, out = CAMERAS[0], 0.0, []
+    for k in range(frames):
+        step = rng.choice([0.1] * 12 + [0.0, 5e-324, 0.03, 0.9])
+        t = t + float(step) if k else 0.0
+        if rng.random() < 0.05:
+            camera = CAMERAS[int(rng.integers(len(CAMERAS)))]
+        for i in range(objects):
+            if moving_until[i] <= k and rng.random() < 0.03:
+                moving_until[i] = k + int(rng.integers(2, 9))
+                vel[i, :2] = rng.uniform(-0.04, 0.04, 2)
+            if hidden_until[i] <= k and labels[i] != "grey cover" and rng.random() < 0.04:
+                hidden_until[i] = k + int(rng.integers(1, 15))
+                covers = [c for c in range(objects) if labels[c] == "grey cover"]
+                near = [c for c in covers if np.hypot(*(pos[c, :2] - pos[i, :2])) < 0.15]
+                carrier[i] = near[0] if near else -1
+        pos += np.where((moving_until > k)[:, None], vel, 0.0)
+        for i in np.flatnonzero((hidden_until > k) & (carrier >= 0)):
+            pos[i] = pos[carrier[i]]
+        detected = (hidden_until <= k) & (rng.random(objects) < 0.9)
+        noisy = pos + rng.normal(0.0, 0.002, pos.shape) * [1, 1, 0]
+        dets = [(labels[i], noisy[i]) for i in np.flatnonzero(detected)]
+        if rng.random() < 0.1:  # a stray detection
+            dets.append((LABELS[int(rng.integers(len(LABELS)))], rng.uniform(-spread, spread, 3)))
+        order = rng.permutation(len(dets))
+        detections = []
+        for j in order.tolist():
+            label, p = dets[j]
+            x, y, z = (round(float(v), 6) for v in p)
+            pixel = [round((x + 0.5) * 224, 3), round((y + 0.5) * 224, 3)] if coordinates == "image" else None
+            detections.append({"label": label, "position": [x, y, z], "pixel": pixel})
+        frame_t = t if rng.random() > 0.02 else max(t - 0.5, 0.0) / 2  # now and then time going backwards
+        out.append({"t": frame_t, "frame": k, "camera": camera, "detections": detections})
+    return out
+
+
+def digest(memory_type: Callable[[MemoryConfig], Any], frames: list[dict[str, Any]], coordinates: str) -> str:
+    memory = memory_type(MemoryConfig(coordinates=coordinates))
+    h = hashlib.sha256()
+    for raw in frames:
+        try:
+            events = memory.step(DetectionFrame.model_validate(raw))
+        except ValueError as err:  # FrameRejected
+            h.update(f"rejected: {err}\n".encode())
+        else:
+            for event in events:
+                h.update(event.model_dump_json().encode() + b"\n")
+        h.update(memory.snapshot_json() + b"\n")
+    return h.hexdigest()
+
+
+def all_digests(memory_type: Callable[[MemoryConfig], Any]) -> dict[str, str]:
+    out = {name: digest(memory_type, generated_stream(*spec), spec[3]) for name, spec in STREAMS.items()}
+    example = [json.loads(line) for line in EXAMPLE.read_text().splitlines() if line.strip()]
+    out["examples/shuffle.jsonl"] = digest(memory_type, example, "world")
+    return out
+
+
+@pytest.mark.parametrize("name", [*STREAMS, "examples/shuffle.jsonl"])
+def test_snapshots_and_events_are_byte_identical_to_the_recorded_digests(name: str) -> None:
+    expected = json.loads(DIGESTS.read_text())[name]
+    if name in STREAMS:
+        got = digest(Memory, generated_stream(*STREAMS[name]), STREAMS[name][3])
+    else:
+        example = [json.loads(line) for line in EXAMPLE.read_text().splitlines() if line.strip()]
+        got = digest(Memory, example, "world")
+    assert got == expected, f"the memory's output on {name} changed"
+
+
+def test_the_generated_streams_exercise_every_rule(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Guards the digests' reach: together the streams drive every rule and both candidate paths."""
+    calls = {"linear_sum_assignment": 0, "cKDTree": 0}
+
+    def counted(name: str) -> Callable[..., Any]:
+        real = getattr(tracker, name)
+
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            calls[name] += 1
+            return real(*args, **kwargs)
+
+        return wrapper
+
+    for name in calls:
+        monkeypatch.setattr(tracker, name, counted(name))
+    kinds: set[str] = set()
+    states: set[str] = set()
+    rejected = 0
+    for seed, objects, frames, coordinates in STREAMS.values():
+        memory = Memory(MemoryConfig(coordinates=coordinates))
+        for raw in generated_stream(seed, objects, frames, coordinates):
+            try:
+                kinds.update(e.kind for e in memory.step(DetectionFrame.model_validate(raw)))
+            except tracker.FrameRejected:
+                rejected += 1
+            states.update(o.state for o in memory.snapshot().objects)
+    assert kinds == {"track_created", "reappearance", "motion_onset", "motion_end", "containment"}
+    assert states == {"visible", "missing", "out_of_view"}
+    assert rejected > 0 and calls["linear_sum_assignment"] > 0 and calls["cKDTree"] > 0
+
+
+if __name__ == "__main__":
+    print(json.dumps(all_digests(Memory), indent=2))
