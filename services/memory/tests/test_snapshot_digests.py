@@ -24,7 +24,7 @@ import pytest
 
 from occ4m.memory import tracker
 from occ4m.memory.tracker import Memory
-from occ4m.schemas import DetectionFrame, MemoryConfig
+from occ4m.schemas import DetectionFrame, MemoryConfig, MemoryEvent
 
 HERE = Path(__file__).parent
 DIGESTS = HERE / "snapshot_digests.json"
@@ -174,6 +174,24 @@ def test_the_generated_streams_exercise_every_rule(monkeypatch: pytest.MonkeyPat
     assert kinds == {"track_created", "reappearance", "motion_onset", "motion_end", "containment"}
     assert states == {"visible", "missing", "out_of_view"}
     assert rejected > 0 and calls["linear_sum_assignment"] > 0 and calls["cKDTree"] > 0
+
+
+def test_events_are_the_instances_model_construct_and_validation_give() -> None:
+    memory = Memory()
+    events = [e for raw in generated_stream(3, 13, 40, "world")[:40] for e in _steps(memory, raw)]
+    assert events
+    for event in events:
+        fields = event.model_dump()
+        assert event == MemoryEvent.model_construct(**fields) == MemoryEvent.model_validate(fields)
+        assert event.model_fields_set == MemoryEvent.model_construct(**fields).model_fields_set
+        assert event.model_copy(update={"seq": 0}).seq == 0 and event.model_dump_json()
+
+
+def _steps(memory: Memory, raw: dict[str, Any]) -> list[Any]:
+    try:
+        return memory.step(DetectionFrame.model_validate(raw))
+    except tracker.FrameRejected:
+        return []
 
 
 if __name__ == "__main__":
