@@ -13,6 +13,7 @@ import string
 import sys
 from pathlib import Path
 from types import SimpleNamespace
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -154,6 +155,22 @@ def test_prompts_are_tokenised_as_sam3_processor_does(detector):
     assert long["input_ids"].shape == (1, TEXT_LENGTH)
 
 
+def test_prompts_match_what_sam3_processor_sends(detector):
+    """transformers' own Sam3Processor, text half (its image processor needs torchvision: a stand-in)."""
+    from transformers import Sam3Processor
+    from transformers.image_processing_utils import BaseImageProcessor
+
+    class NoImages(BaseImageProcessor):
+        size: ClassVar[dict[str, int]] = {"height": SIZE, "width": SIZE}
+
+    processor = Sam3Processor(image_processor=NoImages(), tokenizer=detector.tokenizer)
+    phrases = ["red cube", "grey cover", "magenta sign"]
+    theirs = processor(text=phrases, return_tensors="pt")
+    ours = detector.tokenize(phrases)
+    assert torch.equal(ours["input_ids"], theirs["input_ids"])
+    assert torch.equal(ours["attention_mask"], theirs["attention_mask"])
+
+
 def fake_outputs(logits, boxes, masks, presence=5.0):
     return SimpleNamespace(
         pred_logits=torch.tensor([logits], dtype=torch.float32),
@@ -225,6 +242,21 @@ def test_the_model_runs_end_to_end_on_a_frame_without_torchvision(checkpoint):
     again = det.detect(scene(), "red cube")
     assert [i.box for i in again] == [i.box for i in answers["red cube"]]  # deterministic
     assert "torchvision" not in sys.modules
+
+
+def test_cached_vision_and_text_features_give_the_plain_forward_pass(checkpoint):
+    det = Sam3Detector.from_pretrained(
+        Sam3Config(weights=str(checkpoint), local_files_only=True, score_threshold=0.0)
+    )
+    rgb = scene()
+    cached = det.detect(rgb, "grey cover")
+    enc = det.tokenize(["grey cover"])
+    with torch.inference_mode():
+        plain = det.model(pixel_values=det.prep(rgb), **enc)
+    direct = det.postprocess(plain, "grey cover", 224, 224)
+    assert len(cached) == len(direct) >= 1
+    assert np.allclose([i.box for i in cached], [i.box for i in direct], atol=1e-3)
+    assert np.allclose([i.score for i in cached], [i.score for i in direct], atol=1e-5)
 
 
 def test_perception_with_the_sam3_detector_writes_valid_detection_frames(checkpoint):
