@@ -64,7 +64,8 @@ def test_rejected_frames_are_not_journalled(tmp_path):
 def test_reset_empties_the_journal_and_records_the_new_config(tmp_path):
     path = tmp_path / "memory.db"
     store = MemoryStore()
-    attach(store, Journal(path))
+    journal = Journal(path)
+    attach(store, journal)
     for p in episode(3, 20):
         store.ingest(p)
     config = MemoryConfig(gate_m=0.2)
@@ -72,6 +73,7 @@ def test_reset_empties_the_journal_and_records_the_new_config(tmp_path):
     later = episode(4, 15)
     for p in later:
         store.ingest(p)
+    journal.close()
 
     again = MemoryStore()  # started with the default config: the journal's wins while it holds frames
     report = attach(again, Journal(path))
@@ -100,6 +102,14 @@ def test_a_transaction_torn_by_a_crash_is_dropped_and_the_rest_replays(tmp_path)
     for p in frames[:kept]:
         core.step(parse_frame(p))
     assert memory.snapshot_json() == core.snapshot_json()
+
+
+def test_a_second_memory_cannot_open_a_journal_in_use(tmp_path):
+    journal = Journal(tmp_path / "memory.db")
+    with pytest.raises(JournalError, match="in use by another memory process"):
+        Journal(tmp_path / "memory.db")
+    journal.close()
+    Journal(tmp_path / "memory.db").close()
 
 
 def test_a_file_that_is_not_a_journal_is_refused(tmp_path):

@@ -64,11 +64,19 @@ class Journal:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         try:
-            self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False, timeout=1.0)
+            # one writer per journal: the lock is taken by the first write below and held until close
+            # (the OS drops it when the process dies), so a second memory on the same file fails here
+            self._db.execute("PRAGMA locking_mode=EXCLUSIVE")
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
             self._db.execute(f"PRAGMA synchronous={synchronous}")
             self._db.executescript(_SCHEMA)
+            self._db.execute("INSERT OR IGNORE INTO meta VALUES ('created', datetime('now'))")
             version = self._meta("version")
+        except sqlite3.OperationalError as exc:
+            if "locked" in str(exc):
+                raise JournalError(f"{self.path} is in use by another memory process") from None
+            raise JournalError(f"{self.path} is not a usable memory journal: {exc}") from None
         except sqlite3.DatabaseError as exc:
             raise JournalError(f"{self.path} is not a usable memory journal: {exc}") from None
         if mode.lower() != "wal":
