@@ -303,11 +303,15 @@ class OfflineDetector:
         self.config = config or OfflineDetectorConfig()
 
     def supports(self, phrase: str) -> bool:
+        return self.why_not(phrase) is None
+
+    def why_not(self, phrase: str) -> str | None:
+        """Why the phrase cannot be answered, or None when it can."""
         try:
             parse_phrase(phrase)
-        except ValueError:
-            return False
-        return True
+        except ValueError as exc:
+            return str(exc)
+        return None
 
     def detect(self, rgb: RGBImage, phrase: str) -> list[Instance]:
         return self._detect(_Prepared(as_rgb(rgb)), parse_phrase(phrase))

@@ -60,7 +60,11 @@ class Perception:
         if supports is not None:
             unknown = [p for p in self.vocabulary if not supports(p)]
             if unknown:
-                raise ValueError(f"detector {type(self.detector).__name__} cannot read phrases {unknown}")
+                why = getattr(self.detector, "why_not", None)
+                reason = f": {why(unknown[0])}" if why is not None else ""
+                raise ValueError(
+                    f"detector {type(self.detector).__name__} cannot read phrases {unknown}{reason}"
+                )
         heights = dict(object_heights or {})
         self.plane_z = {p: self.config.plane_height(p, heights.get(p)) for p in self.vocabulary}
         self.top_z = {p: self.config.top_height(p, heights.get(p)) for p in self.vocabulary}
