@@ -211,7 +211,6 @@ class Memory:
         if n * m <= _DENSE_PAIRS:
             dist = np.hypot(pred[:, 0, None] - obs[:, 0], pred[:, 1, None] - obs[:, 1])
             r, c = np.nonzero((dist <= gate) & (track_label[:, None] == labels))
-            d = dist[r, c]
         else:
             pairs = cKDTree(pred[:, :2]).sparse_distance_matrix(
                 cKDTree(obs[:, :2]), gate, output_type="ndarray"
@@ -225,6 +224,8 @@ class Memory:
         rl, cl = r.tolist(), c.tolist()
         if len(set(rl)) == len(rl) and len(set(cl)) == len(cl):
             return r, c  # every candidate pair is a piece of its own: one track, one detection
+        if n * m <= _DENSE_PAIRS:
+            d = dist[r, c]
         lone = (np.bincount(r, minlength=n)[r] == 1) & (np.bincount(c, minlength=m)[c] == 1)
         rows, cols = [r[lone]], [c[lone]]
         ar, ac, ad = r[~lone], c[~lone], d[~lone]
