@@ -12,7 +12,8 @@ import pytest
 
 pytestmark = pytest.mark.sim
 
-SEEDS = [0, 1]
+SEEDS = [0, 1]  # recorded by the session fixture `recordings`
+EXTRA_SEEDS = [2, 3]  # recorded here, with the module's env
 
 
 @pytest.fixture(scope="module")
@@ -22,6 +23,16 @@ def env():
     e = make_env("T1")
     yield e
     e.close()
+
+
+@pytest.fixture(scope="module")
+def extra_recordings(env, tmp_path_factory):
+    from occ4m.sim.record import record_episode
+
+    out = tmp_path_factory.mktemp("t1-recordings")
+    for seed in EXTRA_SEEDS:
+        record_episode(env, "T1", seed, out)
+    return out
 
 
 def episode_of(recordings, seed: int):
@@ -216,20 +227,31 @@ def test_without_re_grounding_the_perturbed_pick_misses(env, recordings):
     assert all(np.linalg.norm(np.array(c.world_point)[:2] - before[:2]) < 0.02 for c in cues)
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-def test_pick_and_place_succeeds_on_T1_by_the_native_criterion(env, recordings, seed):
+@pytest.mark.parametrize("seed", SEEDS + EXTRA_SEEDS)
+def test_pick_and_place_succeeds_on_T1_by_the_native_criterion(env, recordings, extra_recordings, seed):
     from occ4m.executor.core import Executor
     from occ4m.executor.episode import ground_truth_plan
     from occ4m.planner import plan as plan_goal
+    from occ4m.schemas import Plan, PlanStep
+    from occ4m.sim.layout import TUCKED_ARM_QPOS
 
-    episode, perception, memory = start(env, recordings, seed)
+    episode, perception, memory = start(env, recordings if seed in SEEDS else extra_recordings, seed)
     snapshot = memory.snapshot()
-    # seed 0: the ground-truth plan; seed 1: the planner's plan over the warmed memory
-    plan = (
-        ground_truth_plan(episode, snapshot) if seed == SEEDS[0] else plan_goal(episode.meta.goal, snapshot)
-    )
-    assert [s.skill for s in plan.steps] == ["pick", "place"]
+    # seed 0: the ground-truth plan, then a reset; seed 2: pick, then drop 10 cm above the place;
+    # odd seeds: the planner's plan over the warmed memory
+    if seed % 2 == 0:
+        plan = ground_truth_plan(episode, snapshot)
+        if seed == 0:
+            plan = Plan(steps=[*plan.steps, PlanStep(skill="reset")], goal=plan.goal)
+        else:
+            plan = Plan(steps=[plan.steps[0], PlanStep(skill="drop", target=plan.steps[1].target)])
+    else:
+        plan = plan_goal(episode.meta.goal, snapshot)
+    assert plan.steps[0].skill == "pick" and plan.steps[1].skill in ("place", "drop")
     result = Executor(env, plan, memory, perception).execute()
-    assert all(s.ok for s in result.steps), result.steps
+    assert all(s.ok for s in result.steps) and len(result.steps) == len(plan.steps), result.steps
     assert result.success, result.evaluation
     assert result.cues > 0 and result.frames > 0
+    if plan.steps[-1].skill == "reset":
+        arm = env.unwrapped.agent.robot.get_qpos()[0, 3:10].cpu().numpy()
+        assert np.abs(arm - TUCKED_ARM_QPOS).max() < 0.05

@@ -67,6 +67,7 @@ class ExecutorConfig:
     base_speed: float = 0.3  # m/s, navigate (paper Section 2.3: straight line with a velocity ramp)
     base_accel: float = 0.6  # m/s^2
     standoff: tuple[float, float] = (0.65, 0.0)  # navigate: the target ends this far ahead of the base
+    max_advance_m: float = 0.0  # navigate never drives the base farther forward than this (table edges)
     max_reach_m: float = 0.70  # planar reach from the arm mount; farther targets shift the base first
     ready_arm_qpos: tuple[float, ...] = READY_ARM_QPOS
 
@@ -300,9 +301,11 @@ class Executor:
                     self.replans += 1
         yield from self._hold(self.config.settle_steps // 2)
 
-    def _move_base(self, goal_xy: FloatArray, track_offset: FloatArray | None = None) -> Iterator[Cue]:
-        """Ramped straight-line base motion to `goal_xy` (heading kept). With `track_offset`, the goal is
-        re-derived from the re-grounded target (target - offset) and the ramp restarts from here."""
+    def _move_base(
+        self, goal_xy: FloatArray, goal_of: Callable[[FloatArray], FloatArray] | None = None
+    ) -> Iterator[Cue]:
+        """Ramped straight-line base motion to `goal_xy` (heading kept). With `goal_of`, the goal is
+        re-derived from the re-grounded target when it moved, and the ramp restarts from here."""
         cfg = self.config
         start = self.arm.qpos()[:2]
         traj = BaseTrajectory(tuple(start), tuple(goal_xy), cfg.base_speed, cfg.base_accel)
@@ -312,11 +315,11 @@ class Executor:
             s += self.dt
             self._base_cmd[:2] = traj.position(s)
             yield from self._act()
-            if track_offset is not None and aim is not None:
+            if goal_of is not None and aim is not None:
                 now = self.target_point()
                 if np.linalg.norm(now - aim) > cfg.replan_tol_m:
                     aim = now
-                    goal = now[:2] - track_offset
+                    goal = goal_of(now)
                     traj = BaseTrajectory(
                         tuple(self._base_cmd[:2]), tuple(goal), cfg.base_speed, cfg.base_accel
                     )
@@ -403,12 +406,22 @@ class Executor:
     def _navigate(self) -> Generator[Cue, None, bool]:
         yaw = float(self._base_cmd[2])
         c, s = math.cos(yaw), math.sin(yaw)
-        rot = np.array([[c, -s], [s, c]], dtype=np.float64)
-        offset = np.asarray(rot @ np.asarray(self.config.standoff, dtype=np.float64), dtype=np.float64)
-        goal = self.target_point()[:2] - offset
+        forward, left = np.array([c, s]), np.array([-s, c])
+        stand = np.asarray(self.config.standoff, dtype=np.float64)
         target = self.binder.step.target if self.binder is not None else None
-        track = offset if target is not None and target.track_id is not None else None
-        yield from self._move_base(goal, track_offset=track)
+        here = np.asarray(self._base_cmd[:2], dtype=np.float64)
+
+        def goal_of(point: FloatArray) -> FloatArray:
+            # the point `standoff` ahead of the base, sliding along the heading no farther forward than
+            # `max_advance_m` (tables stand in front of the base: it moves beside them, not into them)
+            d = np.asarray(point[:2], dtype=np.float64) - here
+            ahead = min(float(d @ forward) - stand[0], self.config.max_advance_m)
+            side = float(d @ left) - stand[1]
+            return np.asarray(here + ahead * forward + side * left, dtype=np.float64)
+
+        goal = goal_of(self.target_point())
+        track = target is not None and target.track_id is not None
+        yield from self._move_base(goal, goal_of=goal_of if track else None)
         return True
 
 
