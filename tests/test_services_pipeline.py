@@ -84,8 +84,11 @@ def in_process(episode_dir: Path) -> bytes:
     return memory.snapshot_json()
 
 
-def test_recorded_episode_over_zenoh_gives_the_in_process_snapshot(recordings: Path, fabric: Fabric) -> None:
-    episode_dir = recordings / "T4_0"
+@pytest.mark.parametrize("episode", ["T4_0", "T3_1"])  # containment under covers; motion events
+def test_recorded_episode_over_zenoh_gives_the_in_process_snapshot(
+    recordings: Path, fabric: Fabric, episode: str
+) -> None:
+    episode_dir = recordings / episode
     n_frames = load_episode(episode_dir).num_frames
     expected = in_process(episode_dir)
     assert MemorySnapshot.model_validate_json(expected).objects, "the episode must produce tracks"
