@@ -7,6 +7,7 @@ prediction, green: ground truth, pink: FrameSamp) like the paper's T1c figure.
 from __future__ import annotations
 
 import json
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -284,7 +285,8 @@ def qualitative_figure(
         ax.axis("off")
     occ = records.get("occ4m")
     verdict = "" if occ is None else f"OCC4M memory {'success' if occ['memory']['success'] else 'failure'}"
-    fig.suptitle(f"{meta.task} seed {meta.seed}: {meta.goal}\n{verdict} — yellow OCC4M, green ground truth"
+    goal = textwrap.fill(meta.goal, 110)
+    fig.suptitle(f"{meta.task} seed {meta.seed}: {goal}\n{verdict} — yellow OCC4M, green ground truth"
                  + (", pink FrameSamp" if records.get("framesamp") else ""), fontsize=8)  # fmt: skip
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
