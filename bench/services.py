@@ -4,8 +4,9 @@
   detector's instances and publishes a DetectionFrame, memory folds it in and publishes the MemorySnapshot,
   which a fourth session receives. Four sessions in one process joined through a router on loopback TCP
   (multicast off), one frame in flight at a time. The detector is excluded: it returns 6 fixed instances.
-- **GET /history**: a ~20 KB history from a real uvicorn server through an httpx keep-alive client;
-  beside it the same history returned as a dict through FastAPI's default encoding, for reference.
+- **GET /history**: a ~20 KB history from a real uvicorn server (its own process) through an httpx
+  keep-alive client; beside it, interleaved, the same history returned as a dict through FastAPI's default
+  encoding and `GET /healthz`, the floor of one request on the machine as loaded.
 - **cue throughput**: the executor shell publishes Cues (congestion control BLOCK) as fast as it can to a
   subscriber on another session through the router; every cue must arrive (zero loss).
 """
@@ -168,14 +169,15 @@ def bench_history(requests: int) -> dict[str, float]:
         out: dict[str, float] = {}
         with httpx.Client(base_url=f"http://127.0.0.1:{port}") as client:
             out["bytes"] = float(len(client.get("/history").content))
-            for path in ("/history", "/history-dict"):
-                times = []
-                for _ in range(requests):
+            times: dict[str, list[float]] = {"/history": [], "/history-dict": [], "/healthz": []}
+            for _ in range(requests):  # interleaved, so that every route sees the same machine load
+                for path, seen in times.items():
                     t0 = time.perf_counter()
                     r = client.get(path)
-                    times.append((time.perf_counter() - t0) * 1e3)
+                    seen.append((time.perf_counter() - t0) * 1e3)
                     r.raise_for_status()
-                out[path] = statistics.median(times[10:])
+            for path, seen in times.items():
+                out[path] = statistics.median(seen[10:])
     finally:
         child.terminate()
         child.join(10)
@@ -254,7 +256,8 @@ def main() -> int:
     )
     print(
         f"| GET /history, {hist['bytes'] / 1000:.1f} KB, pre-serialised bytes | {hist['/history']:.2f} ms | "
-        f"same history as a dict through FastAPI's encoder: {hist['/history-dict']:.2f} ms |"
+        f"same history as a dict through FastAPI's encoder: {hist['/history-dict']:.2f} ms; "
+        f"`GET /healthz` (no payload) {hist['/healthz']:.2f} ms |"
     )
     loss = 1 - cues["received"] / cues["sent"]
     print(
