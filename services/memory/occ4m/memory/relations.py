@@ -81,9 +81,9 @@ def nearest_covers(table: TrackTable, rows: list[int], radius: float) -> list[in
     `radius` (planar) of its last pose, if any."""
     if not table.cover_rows or not rows:
         return [None] * len(rows)
-    covers = np.array(table.cover_rows)
-    diff = table.position[covers, None, :2] - table.position[rows, :2]
-    d = np.hypot(diff[..., 0], diff[..., 1])
+    covers = table.cover_rows
+    cover_xy, xy = table.position[covers, :2], table.position[rows, :2]
+    d = np.hypot(cover_xy[:, 0, None] - xy[:, 0], cover_xy[:, 1, None] - xy[:, 1])  # (covers, rows)
     nearest = d.argmin(axis=0)
-    within = d[nearest, np.arange(len(rows))] <= radius
-    return [int(covers[k]) if ok else None for k, ok in zip(nearest.tolist(), within.tolist(), strict=True)]
+    within = d.min(axis=0) <= radius
+    return [covers[k] if ok else None for k, ok in zip(nearest.tolist(), within.tolist(), strict=True)]

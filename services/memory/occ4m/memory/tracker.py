@@ -153,14 +153,14 @@ class Memory:
             is_new[cols] = False
             created = [
                 tb.add(f"obj-{tb.n}", labels[j], det_label[j], labels[j] in self._covers, points[j], t)
-                for j in np.flatnonzero(is_new).tolist()
+                for j in is_new.nonzero()[0].tolist()
             ]
             self._emit_many(events, "track_created", created, t, k)
 
         if rows.size < n:  # unmatched tracks are retained and record a miss
             missed = np.ones(n, bool)
             missed[rows] = False
-            missed_idx = np.flatnonzero(missed)
+            missed_idx = missed.nonzero()[0]
             seen = self._in_view(pred[missed_idx], frame)
             misses = tb.misses[missed_idx]
             tb.misses[missed_idx] = misses + 1
@@ -290,7 +290,7 @@ class Memory:
         calib, upper = self._calibration(frame.camera)
         pix, depth = project_points(points, calib)
         inside = (pix >= -0.5) & (pix < upper)  # a point behind the camera has a NaN pixel: False
-        return np.asarray((depth > 0) & inside[:, 0] & inside[:, 1])
+        return (depth > 0) & inside[:, 0] & inside[:, 1]
 
     def _calibration(self, camera: CameraInfo) -> tuple[Calibration, np.ndarray]:
         """The camera's Calibration and its image's upper pixel bounds, kept while the camera stays put."""
