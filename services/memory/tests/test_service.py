@@ -116,7 +116,7 @@ def test_memory_service_over_zenoh_matches_the_in_process_replay() -> None:
 
     def on_snapshot(sample: object) -> None:
         snapshots.append(sample.payload.to_bytes())  # type: ignore[attr-defined]
-        if len(snapshots) == len(lines):
+        if len(snapshots) >= len(lines):
             done.set()
 
     try:
@@ -136,6 +136,10 @@ def test_memory_service_over_zenoh_matches_the_in_process_replay() -> None:
         assert reply.ok is not None and reply.ok.payload.to_bytes() == expected
         assert [e["seq"] for e in events] == list(range(len(store.events_since(0))))
         assert store.stats()["rejected_by_reason"] == {"invalid": 1}
+        done.clear()
+        store.reset()  # a new episode: subscribers see the empty history at once
+        assert done.wait(10)
+        assert json.loads(snapshots[-1]) == {"t": None, "frame": None, "objects": []}
     finally:
         service.close()
         for session in (client, memory_session, router):

@@ -48,6 +48,7 @@ class MemoryService:
         self._snapshot = transport.reliable_publisher(session, keys.snapshot)
         self._events = transport.reliable_publisher(session, keys.events)
         store.on_update.append(self._publish)
+        store.on_reset.append(self._publish_reset)
         self._queryable = session.declare_queryable(keys.history, self._on_history)
         self._subscriber = session.declare_subscriber(keys.detections, self._on_detections)
         self._token: zenoh.LivelinessToken | None = None
@@ -66,6 +67,10 @@ class MemoryService:
         for event in update.events:
             self._events.put(event.model_dump_json(), encoding=JSON)
 
+    def _publish_reset(self) -> None:
+        """A reset (`POST /reset`) starts a new episode: subscribers see the empty snapshot at once."""
+        self._snapshot.put(self.store.snapshot_json(), encoding=JSON)
+
     def _on_history(self, query: zenoh.Query) -> None:
         query.reply(self.keys.history, self.store.snapshot_json(), encoding=JSON)
 
@@ -76,6 +81,8 @@ class MemoryService:
         self._queryable.undeclare()
         if self._publish in self.store.on_update:
             self.store.on_update.remove(self._publish)
+        if self._publish_reset in self.store.on_reset:
+            self.store.on_reset.remove(self._publish_reset)
         self._snapshot.undeclare()
         self._events.undeclare()
 
