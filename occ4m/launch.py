@@ -31,7 +31,8 @@ from occ4m import transport
 log = logging.getLogger("occ4m.launch")
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_COMPOSE = ROOT / "compose.yaml"
+#: The checkout's compose.yaml (editable install), else the one in the current folder.
+DEFAULT_COMPOSE = ROOT / "compose.yaml" if (ROOT / "compose.yaml").exists() else Path("compose.yaml")
 _VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?-)([^}]*))?\}|\$\$")
 
 
@@ -84,6 +85,8 @@ class LocalService:
     command: list[str]
     environment: dict[str, str]
     depends_on: list[str] = field(default_factory=list)
+    #: the folder relative paths in the command are read from: the compose file's
+    workdir: Path = field(default_factory=Path.cwd)
 
 
 def load_compose(
@@ -107,7 +110,9 @@ def load_compose(
         environment.update(_env_dict(local.get("environment"), f"{name}.x-local.environment"))
         deps = spec.get("depends_on") or []
         deps = list(deps) if isinstance(deps, list | dict) else [deps]
-        out[name] = LocalService(name, [str(c) for c in command], environment, [str(d) for d in deps])
+        out[name] = LocalService(
+            name, [str(c) for c in command], environment, [str(d) for d in deps], path.resolve().parent
+        )
     for svc in out.values():
         unknown = [d for d in svc.depends_on if d not in out]
         if unknown:
@@ -162,7 +167,7 @@ class ServiceProcess:
             command = [sys.executable, "-m", "occ4m", *command[1:]]
         full_env = dict(os.environ if env is None else env)
         full_env.update(service.environment)
-        self.process = subprocess.Popen(command, env=full_env, cwd=ROOT, start_new_session=True)
+        self.process = subprocess.Popen(command, env=full_env, cwd=service.workdir, start_new_session=True)
 
     @property
     def name(self) -> str:
