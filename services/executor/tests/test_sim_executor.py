@@ -255,3 +255,20 @@ def test_pick_and_place_succeeds_on_T1_by_the_native_criterion(env, recordings, 
     if plan.steps[-1].skill == "reset":
         arm = env.unwrapped.agent.robot.get_qpos()[0, 3:10].cpu().numpy()
         assert np.abs(arm - TUCKED_ARM_QPOS).max() < 0.05
+
+
+def test_a_target_the_memory_does_not_hold_fails_the_step_and_stops_the_plan(env, recordings):
+    from occ4m.executor.core import Executor
+    from occ4m.schemas import Plan, PlanStep, Target
+
+    _, perception, memory = start(env, recordings, 1)
+    plan = Plan(
+        steps=[
+            PlanStep(skill="pick", target=Target(track_id="obj-999")),
+            PlanStep(skill="place", target=Target(point=[0.0, 0.0, 0.025])),
+        ]
+    )
+    result = Executor(env, plan, memory, perception).execute()
+    assert len(result.steps) == 1 and not result.steps[0].ok
+    assert "obj-999" in (result.steps[0].error or "")
+    assert not result.success

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from occ4m.executor.base import BaseTrajectory
-from occ4m.executor.binding import CHUNK_S, CueBinder, resolve
+from occ4m.executor.binding import CHUNK_S, BindingError, CueBinder, resolve
 from occ4m.executor.motion import (
     CLOSED,
     N_ARM,
@@ -170,7 +170,7 @@ class Executor:
                 yield from self._observe(force=True)
             skill = getattr(self, f"_{step.skill}")
             ok = bool((yield from skill()))
-        except MotionPlanningError as exc:
+        except (MotionPlanningError, BindingError) as exc:  # unreachable, or the track is not in memory
             ok, error = False, str(exc)
         self.step_results.append(
             StepResult(
