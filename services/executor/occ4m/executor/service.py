@@ -164,8 +164,12 @@ class ExecutorService:
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="occ4m serve executor", description=__doc__.split("\n\n")[0])
     parser.add_argument("--plan", type=Path, help="a Plan JSON to follow from the start")
+    parser.add_argument("--goal", default="", help="ask the planner for this goal once, see --plan-at-frame")
     parser.add_argument(
-        "--goal", default="", help="ask the planner for this goal once the memory has a track"
+        "--plan-at-frame",
+        type=int,
+        default=-1,
+        help="plan when the memory has folded in this frame (default -1: as soon as it holds a track)",
     )
     parser.add_argument("--camera", default="shoulder", help="camera whose view the cue is reprojected into")
     parser.add_argument("--chunk", type=float, default=CHUNK_S, help="re-grounding period, s (paper: 0.8)")
