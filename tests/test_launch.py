@@ -4,6 +4,7 @@ waiting on their liveliness tokens, and stops them all on SIGTERM."""
 
 from __future__ import annotations
 
+import importlib
 import os
 import shutil
 import signal
@@ -16,6 +17,7 @@ import pytest
 import yaml
 
 from occ4m import launch, transport
+from occ4m.services import SERVICES
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "compose.yaml"
@@ -39,6 +41,16 @@ def test_every_service_has_its_dockerfile_and_a_local_command() -> None:
         if name != "router":
             assert services[name].command[:3] == ["occ4m", "serve", name]
             assert services[name].environment[transport.ENV_CONNECT] == "tcp/127.0.0.1:7447"
+
+
+def test_every_local_command_parses_with_its_service() -> None:
+    env = {"OCC4M_EPISODE": "/data/T1_0", "OCC4M_GOAL": "Put the red cube where the green cube was."}
+    for environment in ({}, env):
+        for name, svc in launch.load_compose(COMPOSE, env=environment).items():
+            if name == "router":
+                continue
+            module = importlib.import_module(SERVICES[name][0])
+            module.parse_args(svc.command[3:])  # argparse exits on an unknown or malformed argument
 
 
 def test_start_order_puts_dependencies_first_and_only_takes_what_is_needed() -> None:
