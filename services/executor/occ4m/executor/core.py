@@ -221,6 +221,11 @@ class Executor:
         assert self.binder is not None and self.binder.world_point is not None
         return np.asarray(self.binder.world_point, dtype=np.float64)
 
+    @property
+    def base_command(self) -> FloatArray:
+        """The base pose (x, y, yaw) being commanded now."""
+        return self._base_cmd.copy()
+
     def holding(self) -> bool:
         return bool(self.arm.qpos()[N_BASE + N_ARM] > self.config.held_min_width)
 
@@ -256,23 +261,39 @@ class Executor:
         self.cues.append(cue)
         yield cue
 
-    def _render(self) -> tuple[CameraInfo, np.ndarray]:
+    def _render(self, name: str | None = None, keep: bool = True) -> tuple[CameraInfo, np.ndarray]:
+        name = name or self.config.camera
         scene = self.u.scene
         scene.update_render(update_sensors=True, update_human_render_cameras=False)
-        sensor = scene.sensors[self.config.camera]
+        sensor = scene.sensors[name]
         sensor.capture()
         obs = sensor.get_obs(rgb=True, depth=False, position=False, segmentation=False)
         params = sensor.get_params()
         rgb = obs["rgb"][0].cpu().numpy().astype(np.uint8)
         camera = CameraInfo(
-            name=self.config.camera,
+            name=name,
             width=int(rgb.shape[1]),
             height=int(rgb.shape[0]),
             K=params["intrinsic_cv"][0].cpu().numpy().astype(np.float64).tolist(),
             world_to_camera=params["extrinsic_cv"][0].cpu().numpy().astype(np.float64).tolist(),
         )
-        self.last_rgb, self.last_camera = rgb, camera
+        if keep:
+            self.last_rgb, self.last_camera = rgb, camera
         return camera, rgb
+
+    def run_actions(self, actions: np.ndarray) -> Iterator[Cue]:
+        """Execute sim actions [T, 11] (base x, y, yaw; 7 arm joints; gripper), one per control step, with
+        the live updates: how a learned policy's action chunk runs (`occ4m.executor.pi05`)."""
+        a = np.asarray(actions, dtype=np.float64).reshape(-1, N_BASE + N_ARM + 1)
+        for row in a:
+            self._base_cmd = row[:N_BASE].copy()
+            self._arm_cmd = row[N_BASE : N_BASE + N_ARM].copy()
+            self._gripper = float(row[-1])
+            yield from self._act()
+
+    def render(self, camera: str) -> tuple[CameraInfo, np.ndarray]:
+        """The current image and calibration of one robot camera (not fed to perception)."""
+        return self._render(camera, keep=False)
 
     def _hold(self, steps: int) -> Iterator[Cue]:
         for _ in range(steps):

@@ -23,9 +23,9 @@ then the cue is re-grounded and the policy asked again.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -34,7 +34,10 @@ from numpy.typing import NDArray
 from occ4m.executor.binding import CHUNK_S
 from occ4m.executor.motion import N_ARM, N_BASE
 from occ4m.executor.render import draw_ring
-from occ4m.schemas import SKILLS
+from occ4m.schemas import SKILLS, Cue
+
+if TYPE_CHECKING:
+    from occ4m.executor.core import Executor
 
 SHOULDER_KEY = "observation.images.base_0_rgb"
 WRIST_KEY = "observation.images.left_wrist_0_rgb"
@@ -125,6 +128,24 @@ def sim_actions(
     out[:, N_BASE : N_BASE + N_ARM] = a[:, :N_ARM]
     out[:, -1] = np.clip(a[:, N_ARM], -1.0, 1.0)
     return out
+
+
+def live_observation(ex: Executor, skill: str) -> dict[str, Any]:
+    """The policy input now, from a running Executor: its last shoulder frame and cue, a fresh wrist
+    frame, the robot's joint state and the skill word."""
+    if ex.last_rgb is None:
+        raise MappingError("the executor has not rendered a shoulder frame yet")
+    _, wrist = ex.render("wrist")
+    pixel = ex.cues[-1].pixel if ex.cues and ex.cues[-1].in_view else None
+    return observation_batch(ex.last_rgb, wrist, ex.arm.qpos(), skill, pixel)
+
+
+def policy_chunk(ex: Executor, skill: str, predict: Callable[[dict[str, Any]], Any]) -> Iterator[Cue]:
+    """One action chunk of a learned policy in the live loop: observe, `predict(batch)` a chunk, run its
+    first 0.8 s (the cue keeps being reprojected and re-grounded meanwhile), yield the cues."""
+    batch = live_observation(ex, skill)
+    actions = sim_actions(predict(batch), ex.base_command, steps=chunk_steps(ex.dt, ex.config.chunk_s))
+    yield from ex.run_actions(actions)
 
 
 @dataclass
