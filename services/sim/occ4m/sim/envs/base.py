@@ -392,26 +392,47 @@ class BaseTaskEnv(BaseEnv):
             actor.set_angular_velocity(torch.zeros((1, 3)))
 
     def render_frame(self, segmentation: bool | Collection[str] = True) -> dict[str, dict[str, np.ndarray]]:
-        """RGB and calibration of every robot camera in the current state, with the actor segmentation
-        (``per_scene_id`` per pixel) of every camera (``True``) or of the named ones. Reading a segmentation
-        back costs about as much as rendering on lavapipe, so ask only for those needed."""
+        """RGB (uint8) and calibration of every robot camera in the current state, with the actor
+        segmentation (``per_scene_id`` per pixel, int32) of every camera (``True``) or of the named ones."""
         self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
         out: dict[str, dict[str, np.ndarray]] = {}
         for sensor in self.scene.sensors.values():
             sensor.capture()
         for name, sensor in self.scene.sensors.items():
             seg = segmentation if isinstance(segmentation, bool) else name in segmentation
-            obs = sensor.get_obs(rgb=True, depth=False, position=False, segmentation=seg)
+            rgb, labels = self._read_camera(sensor, seg)
             params = sensor.get_params()
             item = {
-                "rgb": obs["rgb"][0].cpu().numpy().astype(np.uint8),
+                "rgb": rgb,
                 "K": params["intrinsic_cv"][0].cpu().numpy().astype(np.float64),
                 "world_to_camera": params["extrinsic_cv"][0].cpu().numpy().astype(np.float64),
             }
-            if seg:
-                item["segmentation"] = obs["segmentation"][0, ..., 0].cpu().numpy()
+            if labels is not None:
+                item["segmentation"] = labels
             out[name] = item
         return out
+
+    def _read_camera(self, sensor: Any, segmentation: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """A captured camera's pictures as numpy arrays. With the ``minimal`` shader pack on the CPU renderer
+        they are read straight from SAPIEN: the same pixels as ``get_obs``, whose torch conversions cost
+        about three times the rendering here; anything else goes through ``get_obs``."""
+        cams = getattr(sensor.camera, "_render_cameras", None)
+        direct = (
+            sensor.config.shader_config.shader_pack == "minimal"
+            and cams is not None
+            and len(cams) == 1
+            and not self.scene.gpu_sim_enabled
+            and self.scene.backend.render_backend != "sapien_cuda"
+        )
+        if direct and cams is not None:
+            rc = cams[0]
+            rgb = np.ascontiguousarray(rc.get_picture("Color")[..., :3], dtype=np.uint8)
+            labels = rc.get_picture("PositionSegmentation")[..., 3].astype(np.int32) if segmentation else None
+            return rgb, labels
+        obs = sensor.get_obs(rgb=True, depth=False, position=False, segmentation=segmentation)
+        rgb = obs["rgb"][0].cpu().numpy().astype(np.uint8)
+        labels = obs["segmentation"][0, ..., 0].cpu().numpy().astype(np.int32) if segmentation else None
+        return rgb, labels
 
     def object_poses(self, names: list[str]) -> np.ndarray:
         """[M, 7] world poses (x, y, z, qw, qx, qy, qz) of the named actors, now."""
