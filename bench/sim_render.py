@@ -13,18 +13,18 @@ import argparse
 import sys
 import tempfile
 import time
+from typing import Any
 
 import numpy as np
 
 from occ4m.sim.record import ALL_TASKS, make_env, parse_seeds, parse_tasks, record_episode
 
 
-def _shoulder_image(u: object) -> np.ndarray:
-    scene = u.scene  # type: ignore[attr-defined]
-    scene.update_render(update_sensors=True, update_human_render_cameras=False)
-    cam = scene.sensors["shoulder"]
+def _shoulder_image(u: Any) -> np.ndarray:
+    u.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+    cam = u.scene.sensors["shoulder"]
     cam.capture()
-    rgb: np.ndarray = cam.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"][0].numpy()
+    rgb: np.ndarray = u._read_camera(cam, segmentation=False)[0]
     return rgb
 
 
