@@ -101,6 +101,23 @@ def test_http_serves_history_objects_events_and_health(store: MemoryStore, http:
     assert {"/history", "/objects/{track_id}", "/events", "/healthz"} <= set(paths)
 
 
+def test_http_answers_the_planners_memory_queries_on_the_live_history(
+    store: MemoryStore, http: httpx.Client
+) -> None:
+    for line in shuffle_lines():
+        store.ingest(line)
+    snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())
+    red = next(o for o in snapshot.objects if o.label == "red cube")
+    answer = http.get("/query/cover_containing", params={"phrase": "red cube"})
+    assert answer.status_code == 200, answer.text
+    assert answer.json()["track_id"] == red.contained_in
+    assert http.get("/query/cover_containing", params={"phrase": "purple cube"}).status_code == 404
+    assert http.get("/query/cover_containing", params={"colour": "red"}).status_code == 400
+    assert http.get("/query/no_such_query").status_code == 400
+    names = {spec["function"]["name"] for spec in http.get("/queries").json()}
+    assert {"cover_containing", "kth_appeared", "kth_mover", "last_location"} <= names
+
+
 def test_memory_service_over_zenoh_matches_the_in_process_replay() -> None:
     port = transport.free_port()
     router = transport.TransportConfig.loopback(port, mode="router").open()

@@ -5,6 +5,9 @@
     GET /objects/{id}     one ObjectRecord, 404 for an unknown id
     GET /events?since=N   MemoryEvents with seq >= N, oldest first
     GET /healthz          liveness and the counters of accepted and rejected inputs
+    GET /queries          the public memory queries the rules planner uses, as OpenAI-style tool specs
+    GET /query/{name}?..  answer one of them on the current history (400 bad parameters, 404 no answer,
+                          409 ambiguous memory), so an LLM planner with tool calling can use them too
     POST /reset           start a new episode, optionally under a new MemoryConfig (needs the API token)
     GET /docs, /openapi.json
 
@@ -76,6 +79,33 @@ def events(
 @router.get("/healthz", summary="Liveness and input counters")
 async def healthz(store: Store) -> dict[str, Any]:
     return {"status": "ok", **store.stats()}
+
+
+@router.get("/queries", summary="The public memory queries, as OpenAI-style function tools")
+async def query_specs() -> list[dict[str, Any]]:
+    from occ4m.planner.queries import tool_specs
+
+    return tool_specs()
+
+
+@router.get(
+    "/query/{name}",
+    summary="Answer a public memory query on the current history (parameters in the query string)",
+    responses={
+        400: {"description": "unknown query or bad parameters"},
+        404: {"description": "nothing in memory answers the query"},
+        409: {"description": "the memory holds several equally good answers"},
+    },
+)
+def query(name: str, request: Request, store: Store) -> dict[str, Any]:
+    from occ4m.planner.errors import PlanningError
+    from occ4m.planner.queries import http_status, run_query
+
+    snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())
+    try:
+        return run_query(snapshot, name, dict(request.query_params))
+    except PlanningError as exc:
+        raise HTTPException(status_code=http_status(exc), detail=str(exc)) from exc
 
 
 #: Mutating endpoints; every route here depends on `TokenAuth.write` (see `create_app`).
