@@ -253,11 +253,13 @@ class Memory:
         tb.velocity[idx] = self._velocity(p - previous, dt, (misses == 0) & (dt > 0))
         tb.position[idx] = p
         tb.last_seen[idx] = t
-        tb.misses[idx] = 0
-        tb.state[idx] = VISIBLE
-        # A contained track has missed at least once (containment starts at a miss), so `misses > 0`
-        # finds every reappearance; reappearance clears the containment edge.
-        reappeared = idx[misses > 0].tolist()
+        # A track without misses is visible already. A contained track has missed at least once
+        # (containment starts at a miss), so `misses > 0` finds every reappearance, which clears the edge.
+        back = idx[misses > 0]
+        reappeared = back.tolist()
+        if reappeared:
+            tb.misses[back] = 0
+            tb.state[back] = VISIBLE
         if tb.contained:
             tb.cover[idx] = NO_COVER
             tb.contained.difference_update(reappeared)
