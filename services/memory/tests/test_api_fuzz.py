@@ -60,8 +60,11 @@ def test_every_generated_request_gets_an_answer_that_conforms_to_the_spec(base_u
     }
     for operation in operations:
         # MemoryConfig's cross-field rule (rest_m < motion_onset_m) is beyond JSON Schema: a config the
-        # schema allows may still get its 422, so "valid data is accepted" is not checked for /reset
-        fuzz(operation, store, [positive_data_acceptance] if operation.path == "/reset" else [])
+        # schema allows may still get its 422; and which parameters /query/{name} needs depends on the
+        # query named (GET /queries lists them), which one OpenAPI path cannot express. So "valid data is
+        # accepted" is not checked for those two; every other check is.
+        loose = operation.path in ("/reset", "/query/{name}")
+        fuzz(operation, store, [positive_data_acceptance] if loose else [])
 
 
 def test_the_api_still_answers_after_the_fuzzing(base_url: str):

@@ -113,7 +113,7 @@ def test_http_answers_the_planners_memory_queries_on_the_live_history(
     assert answer.json()["track_id"] == red.contained_in
     assert http.get("/query/cover_containing", params={"phrase": "purple cube"}).status_code == 404
     assert http.get("/query/cover_containing", params={"colour": "red"}).status_code == 400
-    assert http.get("/query/no_such_query").status_code == 400
+    assert http.get("/query/no_such_query").status_code == 404
     names = {spec["function"]["name"] for spec in http.get("/queries").json()}
     assert {"cover_containing", "kth_appeared", "kth_mover", "last_location"} <= names
 

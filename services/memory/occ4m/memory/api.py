@@ -6,8 +6,8 @@
     GET /events?since=N   MemoryEvents with seq >= N, oldest first
     GET /healthz          liveness and the counters of accepted and rejected inputs
     GET /queries          the public memory queries the rules planner uses, as OpenAI-style tool specs
-    GET /query/{name}?..  answer one of them on the current history (400 bad parameters, 404 no answer,
-                          409 ambiguous memory), so an LLM planner with tool calling can use them too
+    GET /query/{name}?..  answer one of them on the current history (400 bad parameters, 404 no such
+                          query or no answer, 409 ambiguous memory), so an LLM planner with tool calling can use them too
     POST /reset           start a new episode, optionally under a new MemoryConfig (needs the API token)
     GET /docs, /openapi.json
 
@@ -91,16 +91,19 @@ async def query_specs() -> list[dict[str, Any]]:
 @router.get(
     "/query/{name}",
     summary="Answer a public memory query on the current history (parameters in the query string)",
+    description="Which parameters a query takes is listed by GET /queries; they are plain strings.",
     responses={
-        400: {"description": "unknown query or bad parameters"},
-        404: {"description": "nothing in memory answers the query"},
+        400: {"description": "missing, unknown or malformed parameters for this query"},
+        404: {"description": "no such query, or nothing in memory answers it"},
         409: {"description": "the memory holds several equally good answers"},
     },
 )
 def query(name: str, request: Request, store: Store) -> dict[str, Any]:
     from occ4m.planner.errors import PlanningError
-    from occ4m.planner.queries import http_status, run_query
+    from occ4m.planner.queries import QUERIES, http_status, run_query
 
+    if name not in QUERIES:
+        raise HTTPException(status_code=404, detail=f"no query {name!r}; known: {sorted(QUERIES)}")
     snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())
     try:
         return run_query(snapshot, name, dict(request.query_params))
