@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from occ4m.geometry import (
@@ -49,6 +49,11 @@ def test_depth_back_projection_inverts_projection(eye, x, y, z):
     calib = camera(eye, (0.0, 0.0, 0.0))
     point = np.array([x, y, z])
     proj = reproject(point, calib)
+    if not proj.in_front:  # on or behind the camera plane: no measured depth can put it there
+        with pytest.raises(ValueError, match="depth must be a positive"):
+            back_project_depth(proj.pixel, proj.depth, calib)
+        return
+    assume(proj.depth > 1e-3)  # within a millimetre of the camera plane the pixel is ill-conditioned
     np.testing.assert_allclose(back_project_depth(proj.pixel, proj.depth, calib), point, atol=1e-7)
 
 
