@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -70,6 +71,11 @@ def test_markdown_tables_and_figures(evaluated: Path) -> None:
         assert (figs / f"qualitative_{task}_{TEST_SEEDS[0]}.png").stat().st_size > 5000
 
 
+def timeless(record: dict[str, Any]) -> dict[str, Any]:
+    """A result record without its wall-clock time (the one field that differs between runs)."""
+    return {k: v for k, v in record.items() if k != "decision_wall_s"}
+
+
 def test_rerun_resumes_and_jobs_agree(evaluated: Path, recordings: Path, tmp_path: Path) -> None:
     files = sorted((evaluated / "episodes").rglob("*.json"))
     before = {p: p.stat().st_mtime_ns for p in files}
@@ -85,7 +91,7 @@ def test_rerun_resumes_and_jobs_agree(evaluated: Path, recordings: Path, tmp_pat
     old = json.loads(lost.read_text())
     lost.unlink()
     evaluate(cfg)
-    assert json.loads(lost.read_text()) == old
+    assert timeless(json.loads(lost.read_text())) == timeless(old)
     # two workers give the same records
     tasks = ["T1c", "T4"]
     par = EvalConfig(tasks=tasks, seeds=list(TEST_SEEDS), methods=["occ4m"], out=tmp_path, recordings=recordings,
@@ -93,7 +99,8 @@ def test_rerun_resumes_and_jobs_agree(evaluated: Path, recordings: Path, tmp_pat
     got = evaluate(par)
     for t in tasks:
         for s in TEST_SEEDS:
-            assert got["occ4m"][t][s] == json.loads(result_path(evaluated, "occ4m", t, s).read_text())
+            want = json.loads(result_path(evaluated, "occ4m", t, s).read_text())
+            assert timeless(got["occ4m"][t][s]) == timeless(want)
 
 
 def test_e2e_executes_the_ground_truth_plan_from_the_end_state(recordings: Path, tmp_path: Path) -> None:
