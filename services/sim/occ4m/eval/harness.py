@@ -28,6 +28,10 @@ from occ4m.sim.recording import episode_dir, load_episode
 Results = dict[str, dict[str, dict[int, dict[str, Any]]]]
 
 
+#: sim modules that take no part in recording (as in the root conftest): editing them keeps the cache
+NOT_RECORDED = {"oracle.py", "motion.py", "service.py"}
+
+
 def sim_source_hash() -> str:
     """Hash of the sim's source: recordings made by other sim code are not reused."""
     import occ4m.sim
@@ -35,6 +39,8 @@ def sim_source_hash() -> str:
     root = Path(next(iter(occ4m.sim.__path__)))
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
+        if path.name in NOT_RECORDED:
+            continue
         h.update(path.relative_to(root).as_posix().encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
