@@ -204,7 +204,8 @@ def t6() -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     for colour in ("red", "green"):
         for k in (f"{colour} cube#1", f"{colour} cube#2"):
             steps.append({"skill": "pick", "target": {"track_id": track(snap, "blue cube", cubes[k])}})
-            steps.append({"skill": "place", "target": {"point": T6_PLACES[f"{colour} bin"]}})
+            # a slot of the bin, not its centre: cubes sharing a bin are set beside each other
+            steps.append({"skill": "place", "target": {"point": T6_PLACES[f"{colour} bin"]}, "within": 0.06})
     return snap, steps
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -49,7 +50,9 @@ def test_plan_from_stdin_with_episode_places(
     monkeypatch.setattr(sys, "stdin", io.StringIO(snapshot.model_dump_json()))
     assert occ4m_main(["plan", T6, "-", "--episode", str(episode)]) == 0
     steps = json.loads(capsys.readouterr().out)["steps"]
-    assert [s["target"]["point"] for s in steps if s["skill"] == "place"] == [red, red, green, green]
+    places = [s["target"]["point"] for s in steps if s["skill"] == "place"]
+    assert [min((red, green), key=lambda c: math.dist(c, p)) for p in places] == [red, red, green, green]
+    assert all(min(math.dist(p, red), math.dist(p, green)) < 0.06 for p in places)
 
 
 def test_plan_with_places_file(scenes: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -33,7 +33,9 @@ def same_steps(got: list[dict[str, Any]], want: list[dict[str, Any]], tol: float
         if "track_id" in w["target"]:
             if g["target"] != w["target"]:
                 return False
-        elif "point" not in g["target"] or math.dist(g["target"]["point"], w["target"]["point"]) > tol:
+        elif "point" not in g["target"] or math.dist(g["target"]["point"], w["target"]["point"]) > w.get(
+            "within", tol
+        ):
             return False
     return True
 
@@ -132,6 +134,20 @@ def test_t6_sort_by_original_colour(scenes: Any, steps_of: Any, goal: str) -> No
 def test_t6_bins_by_colour_name(scenes: Any, steps_of: Any) -> None:
     goal = "Sort the cubes into the bins by their original colour"
     check(goal, scenes.t6(), steps_of, places=scenes.T6_PLACES)
+
+
+def test_t6_cubes_sharing_a_bin_are_set_beside_each_other(scenes: Any) -> None:
+    snapshot, _ = scenes.t6()
+    steps = plan(T6, snapshot, places=_t6_places(scenes)).steps
+    for centre in scenes.T6_PLACES.values():
+        points = [
+            s.target.point for s in steps if s.skill == "place" and math.dist(s.target.point, centre) < 0.1
+        ]
+        assert len(points) == 2
+        gap = max(abs(points[0][0] - points[1][0]), abs(points[0][1] - points[1][1])) - 0.05
+        assert gap > 0.01  # two 5 cm cubes side by side, not stacked
+        inner = 0.074  # half the inside width of the square bin
+        assert all(max(abs(p[0] - centre[0]), abs(p[1] - centre[1])) + 0.025 < inner for p in points)
 
 
 def test_t6_without_bins_is_a_clear_failure(scenes: Any) -> None:

@@ -4,6 +4,7 @@ snapshot in the request or read from memory/history, error replies for bad reque
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterator
 from typing import Any
 
@@ -56,7 +57,12 @@ def test_planner_service_over_zenoh(fabric: Any, scenes: Any, steps_of: Any) -> 
         goal = "Put the cubes that were red in the left bin and the cubes that were green in the right bin."
         ok, body = ask(client, keys, {"goal": goal})  # the snapshot comes from memory/history
         assert ok, body
-        assert [s["target"] for s in body["steps"]] == [s["target"] for s in want6]
+        assert len(body["steps"]) == len(want6)
+        for got, w in zip(body["steps"], want6, strict=True):
+            if "track_id" in w["target"]:
+                assert got["target"] == w["target"]
+            else:  # a slot of the bin
+                assert math.dist(got["target"]["point"], w["target"]["point"]) <= w.get("within", 1e-3)
 
         ok, body = ask(client, keys, {"goal": "Juggle", "snapshot": snapshot.model_dump(mode="json")})
         assert not ok and body["kind"] == "GoalNotUnderstood" and "gemini" in body["error"]

@@ -440,15 +440,43 @@ def _sort_steps(goal: str, snapshot: MemorySnapshot, vocab: Vocabulary) -> list[
                 colours += [w for w in sorted(p.modifiers) if w not in colours and w not in current]
     if not colours:
         raise _not_understood(goal, f"it names no original colour of any {noun} in memory")
-    steps: list[PlanStep] = []
     claimed: set[str] = set()
+    sorted_into: list[tuple[str, list[float]]] = []
     for colour in colours:
         bin_point = _bin_for(colour, colours, text, places, snapshot)
         for _, now in q.recoloured(snapshot, f"{colour} {noun}", claimed):
             claimed.add(now.id)
-            steps.append(PlanStep(skill="pick", target=Target(track_id=now.id)))
-            steps.append(PlanStep(skill="place", target=Target(point=list(bin_point))))
+            sorted_into.append((now.id, bin_point))
+    per_bin: dict[tuple[float, ...], int] = {}
+    for _, bin_point in sorted_into:
+        per_bin[tuple(bin_point)] = per_bin.get(tuple(bin_point), 0) + 1
+    steps: list[PlanStep] = []
+    filled: dict[tuple[float, ...], int] = {}
+    for track_id, bin_point in sorted_into:
+        key = tuple(bin_point)
+        k, filled[key] = filled.get(key, 0), filled.get(key, 0) + 1
+        steps.append(PlanStep(skill="pick", target=Target(track_id=track_id)))
+        steps.append(PlanStep(skill="place", target=Target(point=bin_slot(bin_point, k, per_bin[key]))))
     return steps
+
+
+#: Where objects sorted into one bin go, as (dx, dy) from the bin's centre: one alone at the centre, two to
+#: four at the corners of a square, so that objects sharing a bin are set beside each other instead of
+#: stacked. Sized for the suite's bins (18 cm outside, 14.8 cm inside) and 5 cm cubes: a corner slot leaves
+#: 1.5 cm to the walls and 1.8 cm between neighbours, and lies 4.8 cm from the centre, well inside the 12 cm
+#: success radius (Appendix C).
+BIN_SLOT_M = 0.034
+_CORNERS = ((1, 1), (-1, -1), (1, -1), (-1, 1))
+
+
+def bin_slot(centre: Sequence[float], k: int, n: int) -> list[float]:
+    """The place point of the k-th (0-based) of n objects put into the bin at `centre`; a fifth and later
+    object goes to the centre, on top of the others."""
+    x, y, z = (float(v) for v in centre)
+    if n == 1 or k >= len(_CORNERS):
+        return [x, y, z]
+    sx, sy = _CORNERS[k]
+    return [round(x + sx * BIN_SLOT_M, 6), round(y + sy * BIN_SLOT_M, 6), z]
 
 
 def _bin_for(
