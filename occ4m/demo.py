@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 class Services:
     """`occ4m up --only memory,perception,planner` for one vocabulary, and a client session to it."""
 
-    def __init__(self, robot: str, vocabulary: Sequence[str]) -> None:
+    def __init__(self, robot: str, vocabulary: Sequence[str], heights: dict[str, float]) -> None:
         from occ4m import transport
 
         self.router_port, self.http_port = transport.free_port(), transport.free_port()
@@ -47,6 +47,7 @@ class Services:
             "OCC4M_MEMORY_PORT": str(self.http_port),
             "OCC4M_ROBOT": robot,
             "OCC4M_VOCABULARY": ",".join(vocabulary),
+            "OCC4M_HEIGHTS": json.dumps(heights),  # each class's plane height, as in-process perception
             "OCC4M_API_TOKEN": self.token,
         }
         self.up = subprocess.Popen(
@@ -177,8 +178,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     for task in tasks:
         episodes = [load_episode(episode_dir(recordings, task, s)) for s in seeds]
         vocabulary = sorted({v for e in episodes for v in e.meta.vocabulary})
+        heights: dict[str, float] = {}
+        for e in episodes:
+            heights.update(object_heights(e))
         bar.set_postfix_str(f"{task}: occ4m up")
-        services = Services(f"demo-{task.lower()}", vocabulary)
+        services = Services(f"demo-{task.lower()}", vocabulary, heights)
         try:
             for k, (seed, episode) in enumerate(zip(seeds, episodes, strict=True)):
                 bar.set_postfix_str(f"{task}_{seed} over Zenoh")
@@ -188,9 +192,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 e2e = None
                 if k < args.e2e_seeds:
                     bar.set_postfix_str(f"{task}_{seed} executing")
-                    heights = {}
-                    for e in episodes:
-                        heights.update(object_heights(e))
                     from occ4m.perception import Perception, PerceptionConfig
 
                     base = perception_for(episode, PerceptionConfig())

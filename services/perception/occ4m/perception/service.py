@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import threading
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
@@ -158,7 +159,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="take vocabulary and object heights from this episode",
     )
     parser.add_argument("--vocabulary", action="append", help="noun phrases, comma-separated")
-    parser.add_argument("--heights", help='object heights as JSON, e.g. {"red cube": 0.02}')
+    parser.add_argument(
+        "--heights",
+        default=os.environ.get("OCC4M_HEIGHTS") or None,
+        help='object centre heights above the support as JSON, e.g. {"red cube": 0.025} (env OCC4M_HEIGHTS)',
+    )
     parser.add_argument("--camera", default="shoulder", help="camera to perceive (default shoulder)")
     parser.add_argument(
         "--frames",
