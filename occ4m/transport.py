@@ -187,6 +187,17 @@ def from_args(args: argparse.Namespace, env: Mapping[str, str] | None = None) ->
     return cfg.with_overrides(**changes) if changes else cfg
 
 
+def join(args: argparse.Namespace, log: logging.Logger) -> tuple[TransportConfig, zenoh.Session] | None:
+    """A service's session on the fabric its flags and environment name; None (logged) when it cannot
+    be opened, so that `main` can exit with status 1."""
+    cfg = from_args(args)
+    try:
+        return cfg, cfg.open()
+    except zenoh.ZError as exc:
+        log.error("cannot join the Zenoh fabric (%s): %s", cfg.mode, exc)
+        return None
+
+
 class Keys:
     """Key expressions of one robot namespace; one method per row of DESIGN.md's key table."""
 

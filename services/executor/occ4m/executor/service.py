@@ -187,12 +187,10 @@ def main(argv: Sequence[str]) -> int:
         except (OSError, ValidationError) as exc:
             log.error("cannot use plan %s: %s", args.plan, exc)
             return 2
-    cfg = transport.from_args(args)
-    try:
-        session = cfg.open()
-    except zenoh.ZError as exc:
-        log.error("cannot join the Zenoh fabric (%s): %s", cfg.mode, exc)
+    joined = transport.join(args, log)
+    if joined is None:
         return 1
+    cfg, session = joined
     service = ExecutorService(session, cfg.keys(), args.camera, args.chunk)
     if plan is not None:
         service.follow(plan)

@@ -159,12 +159,10 @@ def main(argv: Sequence[str]) -> int:
     except (OSError, ValueError) as exc:  # ValidationError and JSONDecodeError are ValueErrors
         log.error("%s", exc)
         return 2
-    cfg = transport.from_args(args)
-    try:
-        session = cfg.open()
-    except zenoh.ZError as exc:
-        log.error("cannot join the Zenoh fabric (%s): %s", cfg.mode, exc)
+    joined = transport.join(args, log)
+    if joined is None:
         return 1
+    cfg, session = joined
     service = PlannerService(session, cfg.keys(), config, places)
     service.declare_alive()
     log.info("planner (%s) serving %s", config.backend, cfg.keys().plan)

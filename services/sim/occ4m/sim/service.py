@@ -121,12 +121,10 @@ def main(argv: Sequence[str]) -> int:
     except (ValueError, OSError) as exc:
         log.error("%s", exc)
         return 2
-    cfg = transport.from_args(args)
-    try:
-        session = cfg.open()
-    except zenoh.ZError as exc:
-        log.error("cannot join the Zenoh fabric (%s): %s", cfg.mode, exc)
+    joined = transport.join(args, log)
+    if joined is None:
         return 1
+    cfg, session = joined
     keys = cfg.keys()
     try:
         player = FramePlayer(session, keys, episode, [c for c in args.cameras.split(",") if c])
