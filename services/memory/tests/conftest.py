@@ -1,4 +1,5 @@
-"""A stream builder for memory tests: a calibrated camera over a table and frames of labelled points."""
+"""A stream builder for memory tests: a calibrated camera over a table and frames of labelled points.
+`look_at` (the camera) comes from `occ4m.memory.synthetic`, re-exported for the tests."""
 
 from __future__ import annotations
 
@@ -8,27 +9,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
+from occ4m.memory.synthetic import look_at
 from occ4m.schemas import CameraInfo, DetectionFrame
-
-
-def look_at(eye: Sequence[float], target: Sequence[float], width: int = 224, height: int = 224) -> CameraInfo:
-    """A 224x224 pinhole camera (90 deg fov) at `eye` looking at `target`, OpenCV convention, z up."""
-    eye_v, target_v = np.asarray(eye, float), np.asarray(target, float)
-    z = target_v - eye_v
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    t = -R @ eye_v
-    f = width / 2.0
-    return CameraInfo(
-        name="shoulder",
-        width=width,
-        height=height,
-        K=[[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]],
-        world_to_camera=np.hstack([R, t[:, None]]).tolist(),
-    )
 
 
 @dataclass
