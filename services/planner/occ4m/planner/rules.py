@@ -442,11 +442,20 @@ def _sort_steps(goal: str, snapshot: MemorySnapshot, vocab: Vocabulary) -> list[
         raise _not_understood(goal, f"it names no original colour of any {noun} in memory")
     claimed: set[str] = set()
     sorted_into: list[tuple[str, list[float]]] = []
+    picked: list[list[float]] = []
     for colour in colours:
         bin_point = _bin_for(colour, colours, text, places, snapshot)
         for _, now in q.recoloured(snapshot, f"{colour} {noun}", claimed):
             claimed.add(now.id)
             sorted_into.append((now.id, bin_point))
+            picked.append(list(now.position))
+    # slots nearest the objects' area first: the shortest carries, and the far corners (the edge of an
+    # arm's reach) only when a bin takes more objects
+    area = (
+        [sum(p[0] for p in picked) / len(picked), sum(p[1] for p in picked) / len(picked)]
+        if picked
+        else [0, 0]
+    )
     per_bin: dict[tuple[float, ...], int] = {}
     for _, bin_point in sorted_into:
         per_bin[tuple(bin_point)] = per_bin.get(tuple(bin_point), 0) + 1
@@ -456,7 +465,8 @@ def _sort_steps(goal: str, snapshot: MemorySnapshot, vocab: Vocabulary) -> list[
         key = tuple(bin_point)
         k, filled[key] = filled.get(key, 0), filled.get(key, 0) + 1
         steps.append(PlanStep(skill="pick", target=Target(track_id=track_id)))
-        steps.append(PlanStep(skill="place", target=Target(point=bin_slot(bin_point, k, per_bin[key]))))
+        slot = bin_slot(bin_point, k, per_bin[key], toward=area)
+        steps.append(PlanStep(skill="place", target=Target(point=slot)))
     return steps
 
 
@@ -469,13 +479,17 @@ BIN_SLOT_M = 0.034
 _CORNERS = ((1, 1), (-1, -1), (1, -1), (-1, 1))
 
 
-def bin_slot(centre: Sequence[float], k: int, n: int) -> list[float]:
-    """The place point of the k-th (0-based) of n objects put into the bin at `centre`; a fifth and later
-    object goes to the centre, on top of the others."""
+def bin_slot(centre: Sequence[float], k: int, n: int, toward: Sequence[float] = (0.0, 0.0)) -> list[float]:
+    """The place point of the k-th (0-based) of n objects put into the bin at `centre`, corners taken
+    nearest `toward` (x, y) first; a fifth and later object goes to the centre, on top of the others."""
     x, y, z = (float(v) for v in centre)
     if n == 1 or k >= len(_CORNERS):
         return [x, y, z]
-    sx, sy = _CORNERS[k]
+    corners = sorted(
+        _CORNERS,
+        key=lambda c: (x + c[0] * BIN_SLOT_M - toward[0]) ** 2 + (y + c[1] * BIN_SLOT_M - toward[1]) ** 2,
+    )
+    sx, sy = corners[k]
     return [round(x + sx * BIN_SLOT_M, 6), round(y + sy * BIN_SLOT_M, 6), z]
 
 
