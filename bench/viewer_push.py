@@ -16,22 +16,14 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+from memory_update import CAMERA, CLASSES  # the same scene as the memory update benchmark
 
 from occ4m.memory.api import create_app
 from occ4m.memory.service import HttpServer
 from occ4m.memory.store import MemoryStore
 from occ4m.memory.viewer import viewer_hook
 from occ4m.memory.viewer_replay import ReplayLibrary
-from occ4m.schemas import CameraInfo, DetectionFrame
-
-CLASSES = ["red cube", "green cube", "blue cube", "yellow marker", "grey cover"]
-CAMERA = CameraInfo(
-    name="shoulder",
-    width=224,
-    height=224,
-    K=[[112.0, 0.0, 112.0], [0.0, 112.0, 112.0], [0.0, 0.0, 1.0]],
-    world_to_camera=[[1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 3.0]],
-)
+from occ4m.schemas import DetectionFrame
 
 
 def frames(n: int, count: int, seed: int = 0) -> list[bytes]:
