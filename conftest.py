@@ -22,7 +22,8 @@ _NOT_RECORDED = {"oracle.py", "motion.py", "service.py"}
 
 def _sim_source_hash() -> str:
     h = hashlib.sha256()
-    for path in sorted((ROOT / "services/sim/occ4m/sim").rglob("*.py")):
+    recorder = sorted((ROOT / "services/sim/occ4m/sim").rglob("*.py")) + [ROOT / "occ4m/recording.py"]
+    for path in recorder:
         if path.name in _NOT_RECORDED:
             continue
         h.update(path.relative_to(ROOT).as_posix().encode())

@@ -24,8 +24,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def cue_rate(episode, cycles: int) -> dict[str, float]:
+    from occ4m.eval.episode import nearest_track, warm_memory
     from occ4m.executor.binding import CueBinder
-    from occ4m.executor.episode import nearest_track, warm_memory
     from occ4m.executor.render import draw_ring
     from occ4m.geometry import Calibration
     from occ4m.schemas import CameraInfo, PlanStep, Target
@@ -57,8 +57,8 @@ def cue_rate(episode, cycles: int) -> dict[str, float]:
 def pick_and_place(episodes) -> list[dict[str, float]]:
     from tqdm import tqdm
 
+    from occ4m.eval.episode import ground_truth_plan, make_env, resume, warm_memory
     from occ4m.executor.core import Executor
-    from occ4m.executor.episode import ground_truth_plan, make_env, resume, warm_memory
 
     env = make_env("T1")
     rows = []
@@ -93,8 +93,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / ".cache" / "bench-recordings")
     args = parser.parse_args()
 
+    from occ4m.recording import load_episode
     from occ4m.sim.record import parse_seeds, record_many
-    from occ4m.sim.recording import load_episode
 
     seeds = parse_seeds(args.seeds)
     paths = record_many(["T1"], seeds, args.out, jobs=1, progress=True)

@@ -27,8 +27,8 @@ import numpy as np
 from occ4m.perception import OfflineDetector
 from occ4m.perception.episodes import perceive_episode, perception_for
 from occ4m.perception.scoring import score_episode
+from occ4m.recording import Episode, list_episodes, load_episode
 from occ4m.schemas import CameraInfo
-from occ4m.sim.recording import Episode, list_episodes, load_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -164,8 +164,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from occ4m.eval.metrics import memory_success
     from occ4m.eval.report import bar_chart, build_results, qualitative_figure, write_reports
     from occ4m.perception.episodes import object_heights, perception_for
+    from occ4m.recording import episode_dir, load_episode
     from occ4m.sim.record import parse_seeds, parse_tasks, record_many
-    from occ4m.sim.recording import episode_dir, load_episode
 
     tasks, seeds = parse_tasks(args.tasks), parse_seeds(args.seeds)
     recordings = args.recordings or default_recordings()

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from occ4m.sim.recording import list_episodes, load_episode
+from occ4m.recording import list_episodes, load_episode
 
 COLUMNS = 6
 SIZE = 224

@@ -25,8 +25,8 @@ from occ4m.memory.store import MemoryStore
 from occ4m.memory.stream import BadLine
 from occ4m.memory.viewer import ViewerHub, viewer_hook
 from occ4m.memory.viewer_replay import Detections, ReplayLibrary, recording_frames
+from occ4m.recording import load_episode
 from occ4m.schemas import CameraInfo, MemorySnapshot
-from occ4m.sim.recording import load_episode
 
 CHROMIUM_ARGS = [
     "--headless",

@@ -19,7 +19,7 @@ from fastapi.responses import JSONResponse
 
 from occ4m.eval.cli import main as eval_main
 from occ4m.eval.harness import result_path
-from occ4m.sim.recording import episode_dir, load_episode
+from occ4m.recording import episode_dir, load_episode
 
 pytestmark = pytest.mark.sim
 

@@ -60,14 +60,14 @@ def fabric() -> Iterator[tuple[transport.Keys, list[zenoh.Session]]]:
 
 @pytest.mark.parametrize("seed", [1])
 def test_T1_pick_and_place_through_the_memory_planner_and_executor_services(fabric, recordings, seed):
+    from occ4m.eval.episode import make_env, resume
     from occ4m.executor.core import Executor
-    from occ4m.executor.episode import make_env, resume
     from occ4m.executor.service import ExecutorService
     from occ4m.memory.service import MemoryService
     from occ4m.memory.store import MemoryStore
     from occ4m.perception.episodes import perceive_episode, perception_for
     from occ4m.planner.service import PlannerService
-    from occ4m.sim.recording import episode_dir, load_episode
+    from occ4m.recording import episode_dir, load_episode
 
     keys, (memory_session, planner_session, executor_session, observer) = fabric
     memory_service = MemoryService(memory_session, keys, MemoryStore())

@@ -19,8 +19,8 @@ import zenoh
 from occ4m import transport
 from occ4m.memory.tracker import Memory
 from occ4m.perception.episodes import perceive_episode, perception_for
+from occ4m.recording import load_episode
 from occ4m.schemas import MemorySnapshot
-from occ4m.sim.recording import load_episode
 
 pytestmark = pytest.mark.sim
 

@@ -18,7 +18,7 @@ EXTRA_SEEDS = [2, 3]  # recorded here, with the module's env
 
 @pytest.fixture(scope="module")
 def env():
-    from occ4m.executor.episode import make_env
+    from occ4m.eval.episode import make_env
 
     e = make_env("T1")
     yield e
@@ -36,14 +36,14 @@ def extra_recordings(env, tmp_path_factory):
 
 
 def episode_of(recordings, seed: int):
-    from occ4m.sim.recording import episode_dir, load_episode
+    from occ4m.recording import episode_dir, load_episode
 
     return load_episode(episode_dir(recordings, "T1", seed))
 
 
 def start(env, recordings, seed: int):
     """Resume the episode's end state; its Perception and a Memory warmed on the recorded frames."""
-    from occ4m.executor.episode import resume, warm_memory
+    from occ4m.eval.episode import resume, warm_memory
 
     episode = episode_of(recordings, seed)
     perception, memory = warm_memory(episode)
@@ -168,8 +168,8 @@ def free_offset(env, episode, name: str, distance: float = 0.2) -> np.ndarray:
 def perturbed_pick(env, recordings, config=None):
     """T1 seed 0 with the ground-truth plan; the red cube slides 20 cm once the pick's first arm path is
     planned. Runs the pick and returns (executor, plan, cues of the pick, true position before, offset)."""
+    from occ4m.eval.episode import ground_truth_plan
     from occ4m.executor.core import Executor
-    from occ4m.executor.episode import ground_truth_plan
 
     episode, perception, memory = start(env, recordings, 0)
     plan = ground_truth_plan(episode, memory.snapshot())
@@ -229,8 +229,8 @@ def test_without_re_grounding_the_perturbed_pick_misses(env, recordings):
 
 @pytest.mark.parametrize("seed", SEEDS + EXTRA_SEEDS)
 def test_pick_and_place_succeeds_on_T1_by_the_native_criterion(env, recordings, extra_recordings, seed):
+    from occ4m.eval.episode import ground_truth_plan
     from occ4m.executor.core import Executor
-    from occ4m.executor.episode import ground_truth_plan
     from occ4m.planner import plan as plan_goal
     from occ4m.schemas import Plan, PlanStep
     from occ4m.sim.layout import TUCKED_ARM_QPOS
@@ -277,9 +277,9 @@ def test_a_target_the_memory_does_not_hold_fails_the_step_and_stops_the_plan(env
 def test_a_policy_chunk_runs_in_the_live_loop_from_the_pi05_observation(env, recordings):
     """The π0.5 path without weights: a stand-in predictor receives the live batch (cued shoulder image,
     fresh wrist image, joint state, skill word) and answers a padded chunk that turns one arm joint."""
+    from occ4m.eval.episode import ground_truth_plan
     from occ4m.executor import pi05
     from occ4m.executor.core import Executor
-    from occ4m.executor.episode import ground_truth_plan
     from occ4m.executor.render import draw_ring
 
     episode, perception, memory = start(env, recordings, 0)

@@ -158,7 +158,7 @@ def test_uploaded_stream_is_replayed_and_its_bad_lines_reported(viewer: Viewer) 
 
 def _synthetic_recording(path: Path) -> Path:
     """A 6-frame recording: a red cube that stays in view, a blue cube that leaves the view at frame 3."""
-    from occ4m.sim.recording import EpisodeMeta, save_episode
+    from occ4m.recording import EpisodeMeta, save_episode
 
     camera = json.loads(shuffle_lines()[0])["camera"]
     n, rng = 6, np.random.default_rng(0)
@@ -388,7 +388,7 @@ def test_recorded_shuffle_replays_with_every_hidden_cube_inside_a_cover(recordin
     """A recorded T4 episode (cubes covered, then the covers shuffled), replayed from its folder with
     ground-truth detections: at the last frame each cube the recording says was covered is contained in a
     cover, and every frame's camera image is served."""
-    from occ4m.sim.recording import list_episodes, load_episode
+    from occ4m.recording import list_episodes, load_episode
 
     library = ReplayLibrary([recordings], detections="ground_truth")
     app = create_app(MemoryStore(), on_startup=[viewer_hook(library)])

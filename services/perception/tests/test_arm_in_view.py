@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 
 from occ4m.geometry import Calibration, project_points
-from occ4m.sim.recording import episode_dir, load_episode
+from occ4m.recording import episode_dir, load_episode
 
 pytestmark = pytest.mark.sim
 
 
 def test_no_detection_lands_on_the_arm_while_it_grasps_a_cover(recordings):
+    from occ4m.eval.episode import ground_truth_plan, make_env, resume, warm_memory
     from occ4m.executor.core import Executor
-    from occ4m.executor.episode import ground_truth_plan, make_env, resume, warm_memory
 
     episode = load_episode(episode_dir(recordings, "T4", 0))
     env = make_env("T4")

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from occ4m.perception.cli import perceive_main
+from occ4m.recording import list_episodes, load_episode
 from occ4m.schemas import DetectionFrame, MemorySnapshot
-from occ4m.sim.recording import list_episodes, load_episode
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -88,7 +88,7 @@ def test_a_broken_episode_is_reported_and_the_others_are_written(two_episodes, t
 
 
 def test_a_frame_the_detector_refuses_is_skipped_not_fatal(two_episodes, tmp_path, capsys, monkeypatch):
-    import occ4m.sim.recording as recording
+    import occ4m.recording as recording
 
     real = recording.load_episode
 

@@ -16,8 +16,8 @@ import pytest
 from occ4m.perception import OfflineDetector
 from occ4m.perception.episodes import perceive_episode, perception_for
 from occ4m.perception.scoring import EpisodeScore, object_views, score_episode
+from occ4m.recording import Episode, list_episodes, load_episode
 from occ4m.schemas import CameraInfo
-from occ4m.sim.recording import Episode, list_episodes, load_episode
 
 TASKS = ["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"]
 BOUND_M = 0.02

@@ -246,8 +246,8 @@ def last_seen(episode: Any, name: str) -> int:
 def test_framesamp_on_recordings(recordings: Path, task: str, model_server: Any, bodies: Any) -> None:
     """An answer that points exactly at the ground truth in the constrained frames comes back as the ground
     truth world points: the frame's own calibration and the target height are used."""
+    from occ4m.recording import list_episodes, load_episode
     from occ4m.sim.oracle import ground_truth_points
-    from occ4m.sim.recording import list_episodes, load_episode
 
     model = GeminiModel(GeminiConfig(api_key="k", base_url=model_server.url, timeout_s=10))
     for path in list_episodes(recordings, task)[:1]:

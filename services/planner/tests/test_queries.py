@@ -1,4 +1,4 @@
-"""The public memory queries (`occ4m.planner.queries`): the table the memory service mounts over HTTP and a
+"""The public memory queries (`occ4m.queries`): the table the memory service mounts over HTTP and a
 tool-calling model can use; answers, parameter errors and the HTTP status of each failure."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from occ4m.planner import AmbiguousMemory, MemoryQueryError
-from occ4m.planner import queries as q
+from occ4m import queries as q
+from occ4m.queries import AmbiguousMemory, MemoryQueryError
 
 
 def test_every_query_answers(scenes: Any) -> None:

@@ -49,8 +49,8 @@ def _transfers(result: Plan) -> list[tuple[str, list[float] | None]]:
 
 @pytest.mark.parametrize("task", TASKS)
 def test_rules_plan_matches_ground_truth(recordings: Path, task: str) -> None:
+    from occ4m.recording import list_episodes, load_episode
     from occ4m.sim.oracle import ground_truth_points
-    from occ4m.sim.recording import list_episodes, load_episode
 
     paths = list_episodes(recordings, task)
     assert paths, f"no recorded {task} episodes in {recordings}"

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from occ4m.sim.recording import Episode, load_episode
+from occ4m.recording import Episode, load_episode
 
 pytestmark = pytest.mark.sim
 

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from occ4m.sim.recording import load_episode
+from occ4m.recording import load_episode
 
 pytestmark = pytest.mark.sim
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from occ4m.memory.tracker import Memory
+from occ4m.recording import Episode, list_episodes, load_episode
 from occ4m.schemas import MemoryConfig
 from occ4m.sim.oracle import ground_truth_points, oracle_frames, visible_mask
-from occ4m.sim.recording import Episode, list_episodes, load_episode
 
 pytestmark = pytest.mark.sim
 

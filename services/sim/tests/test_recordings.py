@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from occ4m.recording import FRAME_KEYS, Episode, list_episodes, load_episode
 from occ4m.sim.oracle import camera_info
-from occ4m.sim.recording import FRAME_KEYS, Episode, list_episodes, load_episode
 
 pytestmark = pytest.mark.sim
 

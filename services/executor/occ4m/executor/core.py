@@ -415,12 +415,12 @@ class Executor:
         return True
 
     def _reset(self) -> Generator[Cue, None, bool]:
-        from occ4m.sim.layout import TUCKED_ARM_QPOS
-
+        # the robot's own rest keyframe (ManiSkill `BaseAgent.keyframes`): arm tucked out of the view
+        rest = np.asarray(self.env.unwrapped.agent.keyframes["rest"].qpos, dtype=np.float64)
         if self._gripper != OPEN:
             yield from self._grip(OPEN)
         yield from self._ready()
-        yield from self._follow(self.arm.interpolate(np.asarray(TUCKED_ARM_QPOS, dtype=np.float64)))
+        yield from self._follow(self.arm.interpolate(rest[N_BASE : N_BASE + N_ARM]))
         yield from self._hold(self.config.settle_steps)
         return True
 

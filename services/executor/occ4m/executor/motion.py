@@ -60,14 +60,15 @@ class ArmPlanner:
     """mplib over the Panda arm of the mobile Panda in a ManiSkill env (one sub-scene)."""
 
     def __init__(self, env: Any, joint_vel_limits: float = 0.9, joint_acc_limits: float = 0.9) -> None:
+        # mplib and ManiSkill only where the skills drive a simulated arm (the executor's `sim` extra)
         import mplib
-
-        from occ4m.sim.robot import PANDA_DIR
+        from mani_skill import PACKAGE_ASSET_DIR
 
         self.env = env.unwrapped
         self.robot = self.env.agent.robot
         self.dt = float(self.env.control_timestep)
-        urdf = str(PANDA_DIR / "panda_v2.urdf")
+        # the arm-only Panda that the mobile Panda mounts (ManiSkill's own description)
+        urdf = f"{PACKAGE_ASSET_DIR}/robots/panda/panda_v2.urdf"
         self.planner = mplib.Planner(
             urdf=urdf, srdf=urdf.replace(".urdf", ".srdf"), move_group="panda_hand_tcp"
         )

@@ -83,7 +83,7 @@ async def healthz(store: Store) -> dict[str, Any]:
 
 @router.get("/queries", summary="The public memory queries, as OpenAI-style function tools")
 async def query_specs() -> list[dict[str, Any]]:
-    from occ4m.planner.queries import tool_specs
+    from occ4m.queries import tool_specs
 
     return tool_specs()
 
@@ -99,15 +99,14 @@ async def query_specs() -> list[dict[str, Any]]:
     },
 )
 def query(name: str, request: Request, store: Store) -> dict[str, Any]:
-    from occ4m.planner.errors import PlanningError
-    from occ4m.planner.queries import QUERIES, http_status, run_query
+    from occ4m.queries import QUERIES, MemoryQueryError, http_status, run_query
 
     if name not in QUERIES:
         raise HTTPException(status_code=404, detail=f"no query {name!r}; known: {sorted(QUERIES)}")
     snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())
     try:
         return run_query(snapshot, name, dict(request.query_params))
-    except PlanningError as exc:
+    except MemoryQueryError as exc:
         raise HTTPException(status_code=http_status(exc), detail=str(exc)) from exc
 
 

@@ -1,7 +1,7 @@
 """Replay of a recorded episode for the memory viewer: every frame's MemorySnapshot, ready to scrub.
 
 An episode is either a DetectionFrame stream (`.jsonl`, one frame per line) or a recording folder of
-`occ4m record` (`DIR/<task>_<seed>/`, see `occ4m.sim.recording`). The frames are folded once through a
+`occ4m record` (`DIR/<task>_<seed>/`, see `occ4m.recording`). The frames are folded once through a
 fresh `Memory`, and the snapshot after each frame is kept serialised, so scrubbing to frame i is a lookup.
 A recording folder brings its own camera images; its detections come from a `detections.jsonl` beside
 `episode.json` when there is one, else from the perception core on the shoulder images (the offline
@@ -19,6 +19,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, Literal
 
@@ -27,7 +28,8 @@ from pydantic import TypeAdapter
 
 from occ4m.memory.stream import BadLine, parse_frame, read_stream
 from occ4m.memory.tracker import FrameRejected, Memory
-from occ4m.schemas import CameraInfo, DetectionFrame, MemoryConfig, MemoryEvent
+from occ4m.recording import load_episode
+from occ4m.schemas import DetectionFrame, MemoryConfig, MemoryEvent
 
 #: An episode longer than this is refused (a replay keeps one serialised snapshot per frame).
 MAX_REPLAY_FRAMES = 50_000
@@ -186,23 +188,16 @@ def replay_lines(name: str, data: bytes, config: MemoryConfig | None = None) -> 
     return EpisodeReplay.from_frames(name, SOURCE_STREAM, frames(), config)
 
 
-def _ground_truth_frames(episode: Any, camera: str) -> Iterator[tuple[int, DetectionFrame | BadLine]]:
-    from occ4m.sim.oracle import oracle_frames
+#: Entry-point group of the detection sources a recording folder can be replayed with: "perception" (the
+#: perception core, registered by occ4m-perception) and "ground_truth" (registered by occ4m-sim). Each is a
+#: callable (episode, camera) -> iterable of (frame number, DetectionFrame). The memory imports neither:
+#: whatever is installed beside it is found through its distribution's metadata.
+REPLAY_SOURCES = "occ4m.replay_detections"
 
-    return enumerate(oracle_frames(episode, camera), start=1)
 
-
-def _perception_frames(episode: Any, camera: str) -> Iterator[tuple[int, DetectionFrame | BadLine]]:
-    from occ4m.perception.pipeline import Perception
-
-    meta = episode.meta
-    perception = Perception(
-        vocabulary=meta.vocabulary, object_heights={o.label: o.height_m for o in meta.objects}
-    )
-    rgb = episode.frames[f"{camera}_rgb"]
-    for i in range(episode.num_frames):
-        info = CameraInfo.model_validate(episode.camera(i, camera))
-        yield i + 1, perception.perceive_frame(rgb[i], info, float(episode.frames["t"][i]), i)
+def _replay_source(name: str) -> Any | None:
+    found = entry_points(group=REPLAY_SOURCES, name=name)
+    return next(iter(found)).load() if found else None
 
 
 Detections = Literal["auto", "file", "perception", "ground_truth"]
@@ -211,7 +206,7 @@ Detections = Literal["auto", "file", "perception", "ground_truth"]
 def recording_frames(
     episode: Any, camera: str = "shoulder", detections: Detections = "auto"
 ) -> tuple[str, Iterable[tuple[int, DetectionFrame | BadLine]]]:
-    """The memory's input for a loaded recording (`occ4m.sim.recording.Episode`): (source name,
+    """The memory's input for a loaded recording (`occ4m.recording.Episode`): (source name,
     (line or frame number, DetectionFrame) pairs). "auto" takes the first available of the folder's
     `detections.jsonl`, the perception core, the ground truth."""
     detections_file = Path(episode.path) / "detections.jsonl"
@@ -219,19 +214,16 @@ def recording_frames(
         if detections_file.is_file():
             detections = "file"
         else:
-            try:
-                import occ4m.perception.pipeline  # noqa: F401
-
-                detections = "perception"
-            except ModuleNotFoundError:
-                detections = "ground_truth"
+            detections = "perception" if _replay_source("perception") else "ground_truth"
     if detections == "file":
         if not detections_file.is_file():
             raise ReplayError(f"recording {episode.path} has no detections.jsonl")
         return SOURCE_DETECTIONS_FILE, read_stream(detections_file)
-    if detections == "perception":
-        return SOURCE_PERCEPTION, _perception_frames(episode, camera)
-    return SOURCE_GROUND_TRUTH, _ground_truth_frames(episode, camera)
+    source = _replay_source(detections)
+    if source is None:
+        raise ReplayError(f"no {detections!r} detection source is installed ({REPLAY_SOURCES} entry points)")
+    name = SOURCE_PERCEPTION if detections == "perception" else SOURCE_GROUND_TRUTH
+    return name, source(episode, camera)
 
 
 def replay_recording(
@@ -243,12 +235,6 @@ def replay_recording(
 ) -> EpisodeReplay:
     """Replay a recording folder of `occ4m record`. `detections` picks the memory's input: "auto" takes
     the first available of `detections.jsonl`, the perception core, the ground truth (module docstring)."""
-    try:
-        from occ4m.sim.recording import load_episode
-    except ModuleNotFoundError:
-        raise ReplayError(
-            "replaying a recording folder needs occ4m-sim (pip install ./services/sim)"
-        ) from None
     try:
         episode = load_episode(path)
     except (OSError, ValueError, KeyError) as exc:

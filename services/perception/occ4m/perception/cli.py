@@ -15,13 +15,14 @@ from pathlib import Path
 
 from occ4m.perception.config import PerceptionConfig, load_config
 from occ4m.perception.detector import Detector
+from occ4m.perception.episodes import perceive_episode, perception_for
+from occ4m.perception.pipeline import build_detector
+from occ4m.recording import list_episodes, load_episode
 
 EXIT_SKIPPED = 3
 
 
 def _episodes(root: Path, tasks: set[str] | None) -> list[Path]:
-    from occ4m.sim.recording import list_episodes
-
     found = [root] if (root / "episode.json").is_file() else list_episodes(root)
     if tasks:
         found = [p for p in found if p.name.rsplit("_", 1)[0] in tasks]
@@ -40,10 +41,6 @@ def perceive_dir(
 ) -> tuple[list[Path], list[str]]:
     """Perceive every episode under `root` into `out`; (streams written, problems reported)."""
     from tqdm import tqdm
-
-    from occ4m.perception.episodes import perceive_episode, perception_for
-    from occ4m.perception.pipeline import build_detector
-    from occ4m.sim.recording import load_episode
 
     out.mkdir(parents=True, exist_ok=True)
     detector = detector if detector is not None else build_detector(config)  # once: SAM 3 loads weights
@@ -92,13 +89,6 @@ def perceive_main(argv: list[str]) -> int:
         return 2
     if not args.dir.is_dir():
         print(f"occ4m perceive: no such folder: {args.dir}", file=sys.stderr)
-        return 2
-    try:
-        import occ4m.sim.recording  # noqa: F401
-    except ModuleNotFoundError:
-        print(
-            "occ4m perceive: reading recordings needs occ4m-sim (pip install ./services/sim)", file=sys.stderr
-        )
         return 2
     tasks = {t.strip() for t in args.tasks.split(",") if t.strip()} if args.tasks else None
     try:

@@ -1,6 +1,6 @@
 """Perception over recorded episodes (`occ4m perceive`): one DetectionFrame stream per episode.
 
-An episode (`occ4m.sim.recording`) carries the vocabulary, the objects' heights and the support height the
+An episode (`occ4m.recording`) carries the vocabulary, the objects' heights and the support height the
 ray-plane back-projection needs; `perception_for` builds the matching `Perception`, `perceive_episode`
 runs it over every frame of one camera. A frame the core refuses (`ImageError`, an invalid calibration)
 is reported through `on_bad_frame` and skipped, never raised.
@@ -20,7 +20,7 @@ from occ4m.perception.pipeline import Perception
 from occ4m.schemas import CameraInfo, DetectionFrame
 
 if TYPE_CHECKING:
-    from occ4m.sim.recording import Episode
+    from occ4m.recording import Episode
 
 
 def object_heights(episode: Episode) -> dict[str, float]:
@@ -71,3 +71,10 @@ def perceive_episode(
 def _first(exc: ValidationError) -> str:
     err = exc.errors(include_url=False)[0]
     return f"invalid calibration: {'.'.join(str(x) for x in err['loc'])}: {err['msg']}"
+
+
+def replay_detections(episode: Episode, camera: str = "shoulder") -> Iterator[tuple[int, DetectionFrame]]:
+    """The memory viewer's "perception" replay source (entry point ``occ4m.replay_detections``): the
+    episode's frames through the embedded defaults, numbered from 1."""
+    for frame in perceive_episode(episode, perception_for(episode), camera):
+        yield frame.frame + 1, frame

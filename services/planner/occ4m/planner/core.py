@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
+from occ4m import queries
 from occ4m.planner.config import BACKENDS, PlannerConfig
-from occ4m.planner.errors import BackendError, PlanningError
+from occ4m.planner.errors import BackendError, PlanningError, as_planning_error
 from occ4m.planner.llm import ChatModel, make_model, parse_json
 from occ4m.planner.prompt import PLAN_RESPONSE_SCHEMA, SYSTEM_PROMPT, user_prompt, validate_plan
 from occ4m.planner.rules import plan_rules
@@ -31,7 +32,10 @@ def plan(
     chosen = cfg.backend if backend is None else backend
     if isinstance(chosen, str):
         if chosen == "rules":
-            return plan_rules(goal, snapshot, places, navigate=cfg.navigate)
+            try:
+                return plan_rules(goal, snapshot, places, navigate=cfg.navigate)
+            except queries.MemoryQueryError as exc:
+                raise as_planning_error(exc) from exc
         if chosen not in BACKENDS:
             raise PlanningError(f"unknown planner backend {chosen!r}; choose one of {', '.join(BACKENDS)}")
         model = make_model(chosen, cfg.gemini, cfg.openai)

@@ -16,7 +16,7 @@ never shown to the model. A malformed or empty answer is a planning failure, not
     result.plan            # a Plan with point targets (FrameSamp has no tracks)
     result.transfers[0].pick.world
 
-Pure of I/O apart from the one model call; episodes are read duck-typed (`occ4m.sim.recording.Episode`:
+Pure of I/O apart from the one model call; episodes are read duck-typed (`occ4m.recording.Episode`:
 ``frames`` arrays and ``meta``), so the planner does not depend on the simulator.
 """
 
@@ -385,7 +385,7 @@ def _heights(
 
 
 def episode_inputs(episode: Any, camera: str = "shoulder") -> tuple[list[np.ndarray], list[CameraInfo]]:
-    """Frames and per-frame calibrations of a recorded episode (`occ4m.sim.recording.Episode`)."""
+    """Frames and per-frame calibrations of a recorded episode (`occ4m.recording.Episode`)."""
     rgb = episode.frames[f"{camera}_rgb"]
     cams = [CameraInfo.model_validate(episode.camera(i, camera)) for i in range(episode.num_frames)]
     return [rgb[i] for i in range(len(rgb))], cams

@@ -2,7 +2,7 @@
 
 episode.json carries tables as ``"tables": {"table_a": [x, y, z], ...}`` and bins as fixtures
 ``{"name": "bin_left", "kind": "bin", "position": [x, y, z]}``; goals call them "table A" and "the left bin".
-Reads the episode metadata only (a dict or `occ4m.sim.recording.EpisodeMeta`), no simulator import.
+Reads the episode metadata only (a dict or `occ4m.recording.EpisodeMeta`), no simulator import.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The `rules` backend: compiles a goal text into memory queries (`occ4m.planner.queries`), offline and
+"""The `rules` backend: compiles a goal text into memory queries (`occ4m.queries`), offline and
 deterministic. It covers the task families' goal phrasings (T1-T6) and close paraphrases, for any colours and
 labels present in memory; anything else is `GoalNotUnderstood`, naming the LLM backends.
 
@@ -25,7 +25,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from occ4m.planner import queries as q
+from occ4m import queries as q
 from occ4m.planner.errors import GoalNotUnderstood, MemoryQueryError, PlanningError
 from occ4m.schemas import MemorySnapshot, ObjectRecord, Plan, PlanStep, Target
 
@@ -234,7 +234,7 @@ def _parse_place(text: str, vocab: Vocabulary) -> PlaceRef | None:
     if body and vocab.places:
         try:
             name, _ = q.place_lookup(vocab.places, body)
-        except MemoryQueryError:
+        except q.MemoryQueryError:
             pass
         else:
             if not {q.canonical_word(w) for w in words} & (vocab.nouns - BIN_NOUNS - {"table"}):
@@ -506,7 +506,7 @@ def _bin_for(
     if m and places:
         try:
             return q.place_lookup(places, m["place"])[1]
-        except MemoryQueryError:
+        except q.MemoryQueryError:
             pass
     named = [k for k in places if colour in {q.canonical_word(w) for w in k.split()}]
     if len(named) == 1:

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from occ4m.geometry import Calibration, in_image, project_points
+from occ4m.recording import Episode
 from occ4m.schemas import CameraInfo, Detection, DetectionFrame
-from occ4m.sim.recording import Episode
 
 
 def camera_info(episode: Episode, frame: int, camera: str = "shoulder") -> CameraInfo:
@@ -163,3 +163,8 @@ def ground_truth_points(episode: Episode) -> list[TransferTarget]:
         info = {k: v for k, v in p.items() if k not in ("object", "label", "position")}
         out.append(TransferTarget(pick=pick, place=place, scored=scored, info=info))
     return out
+
+
+def replay_detections(episode: Episode, camera: str = "shoulder") -> list[tuple[int, DetectionFrame]]:
+    """The memory viewer's "ground_truth" replay source (entry point ``occ4m.replay_detections``)."""
+    return list(enumerate(oracle_frames(episode, camera), start=1))

@@ -4,7 +4,7 @@
 
 ``--task`` takes one task, a comma-separated list or ``all``; ``--seeds`` a range ``A-B`` (inclusive) and/or
 a comma-separated list. Episodes already complete in DIR are skipped unless ``--force``. Format:
-``occ4m.sim.recording``.
+``occ4m.recording``.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from occ4m.sim.recording import FRAME_KEYS, VISIBLE_MIN_PX, EpisodeMeta, episode_dir, save_episode
+from occ4m.recording import FRAME_KEYS, VISIBLE_MIN_PX, EpisodeMeta, episode_dir, save_episode
 
 ALL_TASKS = ["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"]
 

@@ -3,7 +3,7 @@
     publishes    occ4m/<robot>/camera/<camera>/frame   rgb8 payload + CameraFrame header (occ4m.transport)
     liveliness   occ4m/<robot>/@alive/sim
 
-The episode comes from `--episode DIR` (a recording, `occ4m.sim.recording`), or is recorded on first use
+The episode comes from `--episode DIR` (a recording, `occ4m.recording`), or is recorded on first use
 into `--cache` from `--task`/`--seed` (needs ManiSkill). Before the first frame the sim waits for the
 liveliness tokens of `--wait-for` (default: perception, memory), so no frame is published into the void;
 frames then go out at `--rate` Hz (0: as fast as the subscribers take them; congestion control BLOCK).
@@ -23,7 +23,7 @@ from pathlib import Path
 import zenoh
 
 from occ4m import transport
-from occ4m.sim.recording import Episode, episode_dir, load_episode
+from occ4m.recording import Episode, episode_dir, load_episode
 
 log = logging.getLogger("occ4m.sim.service")
 

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from occ4m.sim.recording import EpisodeMeta
+from occ4m.recording import EpisodeMeta
 
 
 @dataclass(frozen=True)

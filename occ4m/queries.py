@@ -21,7 +21,6 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from occ4m.planner.errors import AmbiguousMemory, MemoryQueryError, PlanningError
 from occ4m.schemas import MemorySnapshot, ObjectRecord
 
 #: Words folded to one spelling on both sides of a match (goal phrases and memory labels).
@@ -41,6 +40,14 @@ SYNONYMS: dict[str, str] = {
 #: The sim suite's fixed table geometry (services/sim layout: table A at the origin, table B 1.6 m along
 #: +y): where "on table A/B" is judged when the caller names no table positions of its own.
 DEFAULT_TABLES: dict[str, list[float]] = {"table A": [0.0, 0.0, 0.0], "table B": [0.0, 1.6, 0.0]}
+
+
+class MemoryQueryError(LookupError):
+    """A memory query has no answer: nothing in memory matches it."""
+
+
+class AmbiguousMemory(MemoryQueryError):
+    """A memory query has several equally good answers; the caller must not guess between them."""
 
 
 class QueryParamError(MemoryQueryError):
@@ -469,7 +476,7 @@ def tool_specs() -> list[dict[str, Any]]:
     ]
 
 
-def http_status(exc: PlanningError) -> int:
+def http_status(exc: MemoryQueryError) -> int:
     """The HTTP status for a query failure: 400 bad parameters, 409 ambiguous memory, 404 no answer."""
     if isinstance(exc, QueryParamError):
         return 400

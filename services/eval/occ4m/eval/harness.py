@@ -22,7 +22,7 @@ from typing import Any
 
 from occ4m.eval.methods import RUNNERS, MethodOutput, RunConfig, framesamp_available
 from occ4m.eval.metrics import Decision, MemoryScore, MetricConfig, memory_success
-from occ4m.sim.recording import episode_dir, load_episode
+from occ4m.recording import episode_dir, load_episode
 
 #: ``{method: {task: {seed: result record}}}``
 Results = dict[str, dict[str, dict[int, dict[str, Any]]]]

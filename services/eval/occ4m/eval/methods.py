@@ -7,7 +7,7 @@
   differs from ``occ4m``);
 - ``framesamp``: the raw-history VLM baseline (``occ4m.planner.framesamp``), when a VLM backend is set.
 
-Every method turns one :class:`~occ4m.sim.recording.Episode` into a :class:`MethodOutput`: the memory
+Every method turns one :class:`~occ4m.recording.Episode` into a :class:`MethodOutput`: the memory
 decision, the plan behind it and the final memory snapshot (for execution and figures).
 """
 
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from occ4m.eval.metrics import Decision, PredictedTransfer
+from occ4m.recording import Episode, EpisodeMeta
 from occ4m.schemas import MemoryConfig, MemorySnapshot, Plan, PlanStep, Target
-from occ4m.sim.recording import Episode, EpisodeMeta
 
 METHODS = ["occ4m", "oracle-actions", "oracle-memory", "oracle-plan", "framesamp"]
 #: ``--oracle`` word -> method
@@ -172,11 +172,11 @@ def run_oracle_memory(episode: Episode, cfg: RunConfig) -> MethodOutput:
 
 def run_oracle_plan(episode: Episode, cfg: RunConfig) -> MethodOutput:
     """The ground-truth decision; for execution, the ground-truth plan over the oracle memory (picks bound
-    to the track nearest each true object, places at the true points: ``occ4m.executor.episode``)."""
+    to the track nearest each true object, places at the true points: ``occ4m.eval.episode``)."""
     memory = oracle_memory(episode)
     snapshot = memory.snapshot()
     try:
-        from occ4m.executor.episode import ground_truth_plan as executor_gt_plan
+        from occ4m.eval.episode import ground_truth_plan as executor_gt_plan
 
         p = executor_gt_plan(episode, snapshot)
     except (ImportError, LookupError):

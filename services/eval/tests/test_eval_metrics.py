@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from occ4m.eval.metrics import Decision, PredictedTransfer, median_error, memory_success, rate
-from occ4m.sim.recording import EpisodeMeta
+from occ4m.recording import EpisodeMeta
 
 N_FRAMES = 20
 

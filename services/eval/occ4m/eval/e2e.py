@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 
 from occ4m.eval.methods import MethodOutput
+from occ4m.recording import Episode
 from occ4m.schemas import CameraInfo, Detection, DetectionFrame
-from occ4m.sim.recording import Episode
 
 _ENVS: dict[str, Any] = {}
 
@@ -32,8 +32,8 @@ _ENVS: dict[str, Any] = {}
 def executor_available() -> str | None:
     """None when the executor core can run here, else why not."""
     try:
-        import occ4m.executor.core
-        import occ4m.executor.episode  # noqa: F401
+        import occ4m.eval.episode  # noqa: F401
+        import occ4m.executor.core  # noqa: F401
     except ImportError as exc:
         return f"no executor core ({exc})"
     return None
@@ -41,7 +41,7 @@ def executor_available() -> str | None:
 
 def _env(task: str) -> Any:
     """One execution env per worker process, rebuilt when the task changes."""
-    from occ4m.executor.episode import make_env
+    from occ4m.eval.episode import make_env
 
     if task not in _ENVS:
         for old in list(_ENVS):
@@ -84,8 +84,8 @@ def run_e2e(episode: Episode, method: str, output: MethodOutput) -> dict[str, An
         return None
     if output.plan is None or output.memory is None:
         return {"success": False, "steps": [], "sim_s": 0.0, "wall_s": 0.0, "error": "no plan to execute"}
+    from occ4m.eval.episode import resume
     from occ4m.executor.core import Executor
-    from occ4m.executor.episode import resume
 
     wall0 = time.perf_counter()
     env = _env(episode.meta.task)

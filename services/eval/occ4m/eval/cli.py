@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
 def write_qualitative(cfg: EvalConfig, results: Results, tasks: list[str]) -> list[Path]:
     """One strip per task: its first evaluated seed (T1c first, as in the paper's figure)."""
     from occ4m.eval.report import qualitative_figure
-    from occ4m.sim.recording import episode_dir, load_episode
+    from occ4m.recording import episode_dir, load_episode
 
     out = []
     for task in sorted(tasks, key=lambda t: t != "T1c"):

@@ -20,7 +20,7 @@ from occ4m.schemas import MemoryConfig, MemorySnapshot, Plan, PlanStep, Target
 if TYPE_CHECKING:
     from occ4m.memory.tracker import Memory
     from occ4m.perception.pipeline import Perception
-    from occ4m.sim.recording import Episode
+    from occ4m.recording import Episode
 
 
 def warm_memory(episode: Episode, config: MemoryConfig | None = None) -> tuple[Perception, Memory]:
