@@ -32,7 +32,7 @@ _ENVS: dict[str, Any] = {}
 def executor_available() -> str | None:
     """None when the executor core can run here, else why not."""
     try:
-        import occ4m.eval.episode  # noqa: F401
+        import occ4m.eval.episode
         import occ4m.executor.core  # noqa: F401
     except ImportError as exc:
         return f"no executor core ({exc})"
