@@ -90,7 +90,7 @@ class Services:
 
 def run_episode(services: Services, episode: Any, timeout: float = 180.0) -> dict[str, Any]:
     """Publish the episode's frames, wait for the memory to fold the last one, query the planner once."""
-    from occ4m.eval.methods import MethodOutput, decision_from_plan, episode_places, memory_config
+    from occ4m.eval.methods import MethodOutput, decision_from_plan, memory_config
     from occ4m.eval.metrics import Decision
     from occ4m.memory.tracker import Memory
     from occ4m.schemas import DetectionFrame, MemorySnapshot, Plan
@@ -126,7 +126,7 @@ def run_episode(services: Services, episode: Any, timeout: float = 180.0) -> dic
         loop_s = time.perf_counter() - t0
         snapshot = latest["snap"]
         request = {"goal": meta.goal, "snapshot": json.loads(snapshot.model_dump_json()),
-                   "places": episode_places(meta)}  # fmt: skip
+                   "places": meta.places()}  # fmt: skip
         replies = list(s.get(services.keys.plan, payload=json.dumps(request), timeout=60.0))
     finally:
         player.close()

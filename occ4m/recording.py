@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import pickle
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -99,6 +100,34 @@ class EpisodeMeta(BaseModel):
 
     def object_index(self, name: str) -> int:
         return [o.name for o in self.objects].index(name)
+
+    def places(self) -> dict[str, list[float]]:
+        """The task's named places (its fixed geometry), as goals name them -> [x, y, z]: every table of
+        ``tables`` ("table_a" -> "table A") and every fixture ({"name": "bin_left", "kind": "bin"} ->
+        "left bin"). What a planner is given as ``places``; it knows no layout of its own."""
+        return episode_places(self.model_dump())
+
+
+def episode_places(meta: Mapping[str, Any]) -> dict[str, list[float]]:
+    """`EpisodeMeta.places` of an episode.json read as plain JSON (only ``tables`` and ``fixtures``)."""
+    places: dict[str, list[float]] = {}
+    for name, pos in (meta.get("tables") or {}).items():
+        places[place_name(str(name), "table")] = [float(v) for v in pos]
+    for fixture in meta.get("fixtures") or []:
+        places[place_name(str(fixture["name"]), fixture.get("kind"))] = [
+            float(v) for v in fixture["position"]
+        ]
+    return places
+
+
+def place_name(name: str, kind: str | None = None) -> str:
+    """The goal's words for a fixture name: "table_a" -> "table A", "bin_left" (kind "bin") -> "left bin"."""
+    parts = [p for p in name.replace("-", "_").split("_") if p]
+    if len(parts) == 2 and parts[0] == "table" and len(parts[1]) == 1:
+        return f"table {parts[1].upper()}"
+    if kind and parts and parts[0] == kind:
+        return " ".join([*parts[1:], kind])
+    return " ".join(parts)
 
 
 @dataclass

@@ -13,7 +13,6 @@ import pytest
 
 from occ4m.memory.tracker import Memory
 from occ4m.planner import plan
-from occ4m.planner.places import episode_places
 from occ4m.schemas import MemorySnapshot, Plan
 
 pytestmark = pytest.mark.sim
@@ -57,7 +56,7 @@ def test_rules_plan_matches_ground_truth(recordings: Path, task: str) -> None:
     for path in paths:
         episode = load_episode(path)
         snapshot = _memory(episode)
-        result = plan(episode.meta.goal, snapshot, places=episode_places(episode.meta))
+        result = plan(episode.meta.goal, snapshot, places=episode.meta.places())
         tracks = snapshot.by_id()
         got = _transfers(result)
         want = ground_truth_points(episode)

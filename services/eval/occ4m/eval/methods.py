@@ -56,19 +56,6 @@ class RunConfig:
     framesamp_k: int = 32
 
 
-def episode_places(meta: EpisodeMeta) -> dict[str, list[float]]:
-    """Fixed task geometry by name, as the planner reads it: bins ("left bin") and tables ("table A")."""
-    places: dict[str, list[float]] = {}
-    for f in meta.fixtures:
-        name = str(f["name"])
-        if name.startswith("bin_"):
-            name = f"{name.removeprefix('bin_')} bin"
-        places[name] = [float(v) for v in f["position"]]
-    for name, pos in ((meta.model_extra or {}).get("tables") or {}).items():
-        places[f"table {str(name).rsplit('_', 1)[-1].upper()}"] = [float(v) for v in pos]
-    return places
-
-
 def decision_from_plan(plan: Plan, snapshot: MemorySnapshot) -> Decision:
     """The memory decision a plan commits to: each pick opens a transfer at its target's current location
     (a live track: its position or, hidden beneath a cover, the cover's), the next place/drop closes it."""
@@ -128,7 +115,7 @@ def _plan_over(memory: Any, perception: Any, meta: EpisodeMeta, cfg: RunConfig) 
 
     snapshot = memory.snapshot()
     try:
-        p = plan(meta.goal, snapshot, cfg.planner, places=episode_places(meta))
+        p = plan(meta.goal, snapshot, cfg.planner, places=meta.places())
     except PlanningError as exc:
         return MethodOutput(
             Decision(error=f"{type(exc).__name__}: {exc}"), None, snapshot, memory, perception

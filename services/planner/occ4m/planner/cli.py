@@ -23,7 +23,7 @@ from pydantic import ValidationError
 from occ4m.planner.config import BACKENDS, PlannerConfig
 from occ4m.planner.core import plan
 from occ4m.planner.errors import PlanningError
-from occ4m.planner.places import episode_places
+from occ4m.recording import episode_places
 from occ4m.schemas import MemorySnapshot
 
 
@@ -68,7 +68,12 @@ def _places(args: argparse.Namespace) -> dict[str, list[float]] | None:
     places: dict[str, list[float]] = {}
     if args.episode is not None:
         meta = _read_json(args.episode / "episode.json", "episode")
-        places.update(episode_places(meta))
+        if not isinstance(meta, dict):
+            raise InputError(f"the episode file {args.episode / 'episode.json'} is not a JSON object")
+        try:
+            places.update(episode_places(meta))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"the episode's tables or fixtures are malformed: {exc!r}") from None
     if args.places is not None:
         data = _read_json(args.places, "places file")
         ok = isinstance(data, dict) and all(
