@@ -5,7 +5,7 @@ STAMP  := $(VENV)/.occ4m-setup
 SETUP_INPUTS := scripts/setup.sh scripts/setup_system.sh $(wildcard scripts/setup_system.d/*.sh) \
                 requirements-dev.txt pyproject.toml schemas/pyproject.toml $(wildcard services/*/pyproject.toml)
 
-.PHONY: setup demo test lint typecheck pytest bench clean
+.PHONY: setup demo test lint typecheck contracts pytest bench clean
 
 setup: $(STAMP)
 
@@ -23,10 +23,14 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
+# which part may import which: leaves never import each other, integrators sit on top ([tool.importlinter])
+contracts: $(STAMP)
+	$(VENV)/bin/lint-imports --no-cache --no-logo
+
 pytest: $(STAMP)
 	$(VENV)/bin/pytest $(PYTEST_ARGS)
 
-test: lint typecheck pytest
+test: lint typecheck contracts pytest
 
 bench: $(STAMP)
 	$(PY) bench/run.py
