@@ -1,9 +1,10 @@
-"""occ4m.transport: configuration from environment and flags, the key table of DESIGN.md, the camera
+"""occ4m.transport: configuration from environment and flags, the key table of docs/DESIGN.md, the camera
 frame encoding, and liveliness through a router (real sessions on loopback, multicast off)."""
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import re
 import threading
@@ -18,7 +19,7 @@ from occ4m.perception.pipeline import Perception
 from occ4m.perception.service import PerceptionService
 from occ4m.schemas import CameraInfo, DetectionFrame
 
-DESIGN = Path(__file__).resolve().parents[2] / "shared" / "DESIGN.md"
+DESIGN = Path(__file__).resolve().parents[1] / "docs" / "DESIGN.md"
 CAMERA = CameraInfo(
     name="shoulder",
     width=64,
@@ -63,21 +64,45 @@ def test_config_comes_from_the_environment_and_flags_override_it() -> None:
         transport.TransportConfig(robot="a/b")
 
 
-@pytest.mark.skipif(not DESIGN.exists(), reason="shared/DESIGN.md is not beside the checkout")
+def _design_keys() -> tuple[set[str], set[str]]:
+    """The key table of docs/DESIGN.md: (implemented keys, planned keys), placeholders as bare words."""
+    rows = re.findall(r"^\| `(occ4m/<robot>/[^`]+)`([^|]*)\|", DESIGN.read_text(), flags=re.M)
+    implemented, planned = set(), set()
+    for key, mark in rows:
+        (planned if "*planned*" in mark else implemented).add(re.sub(r"<(\w+)>", r"\1", key))
+    return implemented, planned
+
+
+def _built_keys() -> dict[str, str]:
+    """Every key builder of `transport.Keys` (a public property, or a method whose parameters all have
+    defaults), called with each placeholder's own name: builder name -> key."""
+    keys = transport.Keys("robot")
+    built = {}
+    for name, attr in vars(transport.Keys).items():
+        if name.startswith("_"):
+            continue
+        if isinstance(attr, property):
+            built[name] = getattr(keys, name)
+        elif inspect.isfunction(attr):
+            params = list(inspect.signature(attr).parameters.values())[1:]
+            if all(p.default is not inspect.Parameter.empty for p in params):
+                built[name] = getattr(keys, name)(*(p.name for p in params))
+    return built
+
+
 def test_key_builders_mirror_the_design_key_table() -> None:
-    table = re.findall(r"^\| `(occ4m/<robot>/[^`]+)`", DESIGN.read_text(), flags=re.M)
-    keys = transport.Keys("<robot>".strip("<>"))
-    built = {
-        keys.camera_frame("<camera>".strip("<>")),
-        keys.detections,
-        keys.snapshot,
-        keys.events,
-        keys.history,
-        keys.plan,
-        keys.cue,
-        keys.alive("<service>".strip("<>")),
-    }
-    assert {re.sub(r"<(\w+)>", r"\1", k) for k in table} == built
+    implemented, planned = _design_keys()
+    built = _built_keys()
+    assert implemented, "docs/DESIGN.md has no implemented key rows"
+    assert {"camera_frame", "detections", "alive"} <= built.keys()
+    still_planned = {name: key for name, key in built.items() if key in planned}
+    assert not still_planned, f"built by Keys but marked *planned* in docs/DESIGN.md: {still_planned}"
+    no_row = {name: key for name, key in built.items() if key not in implemented}
+    assert not no_row, f"Keys builders without a row in docs/DESIGN.md's key table: {no_row}"
+    assert not implemented - set(built.values()), (
+        f"docs/DESIGN.md key rows without a Keys builder: {sorted(implemented - set(built.values()))}"
+    )
+    assert not implemented & planned, f"keys both implemented and planned: {implemented & planned}"
 
 
 def test_frames_round_trip_and_bad_frames_are_refused_with_a_reason() -> None:
