@@ -1,0 +1,122 @@
+"""The lightest host, really installed: `pip install ./schemas . ./services/memory[service]` (not editable)
+into a fresh venv, as the memory's Dockerfile does. It must import, serve (HTTP and Zenoh, on loopback), hold
+no torch, and no other part of OCC4M may be importable there.
+
+The venv is made without pip (`venv --without-pip`) and filled by this interpreter's pip (`--python`), with
+this machine's pip configuration and cache: 7-12 s on a warm cache, most of it unpacking wheels.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from occ4m import transport
+from occ4m.schemas import MemorySnapshot
+
+ROOT = Path(__file__).resolve().parents[3]
+SHUFFLE = ROOT / "examples" / "shuffle.jsonl"
+#: the parts a memory host must not have (every other distribution of the namespace)
+OTHER_PARTS = ("occ4m.perception", "occ4m.planner", "occ4m.executor", "occ4m.sim", "occ4m.eval")
+
+pytestmark = pytest.mark.slow
+
+
+def pip(venv_python: Path, *args: str) -> str:
+    done = subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(venv_python), *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, f"pip {' '.join(args)} failed:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+    return done.stdout
+
+
+@pytest.fixture(scope="module")
+def memory_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The python of a fresh venv holding only occ4m-schemas, occ4m and occ4m-memory[service]."""
+    venv = tmp_path_factory.mktemp("memory-host") / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    python = venv / "bin" / "python"
+    parts = [str(ROOT / "schemas"), str(ROOT), f"{ROOT / 'services/memory'}[service]"]
+    pip(python, "install", "--quiet", "--no-compile", *parts)  # no .pyc up front: saves a third of the time
+    return python
+
+
+def test_the_memory_host_has_no_torch_and_no_other_part(memory_host: Path) -> None:
+    installed = {p["name"].lower() for p in json.loads(pip(memory_host, "list", "--format", "json"))}
+    assert {"occ4m", "occ4m-schemas", "occ4m-memory", "fastapi", "uvicorn", "eclipse-zenoh"} <= installed
+    assert "torch" not in installed
+    assert not {n for n in installed if n.startswith("occ4m-") and n not in {"occ4m-schemas", "occ4m-memory"}}
+    probe = (
+        "import importlib.util, json, sys\n"
+        "import occ4m.memory.service, occ4m.memory.api, occ4m.memory.viewer\n"
+        "names = sys.argv[1:] + ['torch']\n"
+        "print(json.dumps({n: importlib.util.find_spec(n) is not None for n in names}))\n"
+        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {'torch', 'mani_skill'})))\n"
+    )
+    out = subprocess.run(
+        [str(memory_host), "-c", probe, *OTHER_PARTS], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    found, loaded = (json.loads(line) for line in out.stdout.splitlines())
+    assert found == dict.fromkeys([*OTHER_PARTS, "torch"], False)
+    assert loaded == []
+
+
+@pytest.fixture
+def served(memory_host: Path) -> Iterator[tuple[str, int]]:
+    """`occ4m serve memory` from the fresh venv: (HTTP base url, Zenoh port it listens on)."""
+    http_port, zenoh_port = transport.free_port(), transport.free_port()
+    proc = subprocess.Popen(
+        [
+            str(memory_host.parent / "occ4m"),
+            *("serve", "memory", "--host", "127.0.0.1", "--port", str(http_port)),
+            *("--mode", "peer", "--no-multicast", "--listen", f"tcp/127.0.0.1:{zenoh_port}"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        yield f"http://127.0.0.1:{http_port}", zenoh_port
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0, out
+        assert "memory stopped after" in out
+
+
+def test_the_memory_host_serves_http_and_zenoh(served: tuple[str, int]) -> None:
+    base, zenoh_port = served
+    cfg = transport.TransportConfig(mode="peer", connect=(f"tcp/127.0.0.1:{zenoh_port}",), multicast=False)
+    session = cfg.open()
+    try:
+        keys = cfg.keys()
+        assert transport.wait_alive(session, keys, ["memory"], timeout=60)
+        with httpx.Client(base_url=base, timeout=10) as client:
+            assert client.get("/healthz").json()["frames_accepted"] == 0
+            assert MemorySnapshot.model_validate_json(client.get("/history").content).objects == []
+            first = SHUFFLE.read_text().splitlines()[0]
+            session.put(keys.detections, first)
+            deadline = time.monotonic() + 30
+            while client.get("/healthz").json()["frames_accepted"] < 1:
+                assert time.monotonic() < deadline, "the detection frame never reached the memory"
+                time.sleep(0.05)
+            snapshot = MemorySnapshot.model_validate_json(client.get("/history").content)
+        labels = sorted(o.label for o in snapshot.objects)
+        assert labels == sorted(d["label"] for d in json.loads(first)["detections"])
+        replies = list(session.get(keys.history, timeout=10))
+        assert len(replies) == 1
+        over_zenoh = MemorySnapshot.model_validate_json(replies[0].ok.payload.to_bytes())
+        assert over_zenoh == snapshot
+    finally:
+        session.close()
