@@ -17,21 +17,26 @@ import os
 import sys
 from pathlib import Path
 
-from occ4m.eval.harness import EvalConfig, Results
-from occ4m.eval.methods import METHODS, ORACLES, RunConfig
+from occ4m.eval.e2e import executor_available
+from occ4m.eval.harness import EvalConfig, Results, default_recordings, evaluate
+from occ4m.eval.methods import METHODS, RunConfig, oracles
+from occ4m.eval.report import bar_chart, build_results, qualitative_figure, write_reports
+from occ4m.recording import episode_dir, load_episode
+from occ4m.sim.record import parse_seeds, parse_tasks
 
 
 def parse_methods(methods: str | None, oracle: str | None) -> list[str]:
+    """``--methods`` (a comma list of registered methods, or ``all``) plus the ``--oracle`` one."""
     if methods is None:
-        return [ORACLES[oracle]] if oracle else ["occ4m"]
+        return [oracles()[oracle]] if oracle else ["occ4m"]
     if methods.strip() == "all":
         return list(METHODS)
     out = [m.strip() for m in methods.split(",") if m.strip()]
     bad = [m for m in out if m not in METHODS]
     if bad:
-        raise SystemExit(f"occ4m eval: unknown method(s) {bad}; choose from {METHODS} or 'all'")
-    if oracle and ORACLES[oracle] not in out:
-        out.append(ORACLES[oracle])
+        raise SystemExit(f"occ4m eval: unknown method(s) {bad}; registered: {', '.join(METHODS)}, or 'all'")
+    if oracle and oracles()[oracle] not in out:
+        out.append(oracles()[oracle])
     return out
 
 
@@ -41,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seeds", default="0-49", help="e.g. 0-49 or 0,3,7")
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--planner", default="rules", help="planner backend: rules (default), gemini, openai")
-    ap.add_argument("--oracle", choices=sorted(ORACLES), help="evaluate this diagnostic instead of OCC4M")
+    ap.add_argument("--oracle", choices=sorted(oracles()), help="evaluate this diagnostic instead of OCC4M")
     ap.add_argument("--methods", help=f"comma list of {', '.join(METHODS)}, or all")
     ap.add_argument("--e2e", action="store_true", help="also execute each plan from the recorded end state")
     ap.add_argument("--recordings", type=Path, help="recordings folder (default: a cache keyed by the sim)")
@@ -57,10 +62,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from occ4m.eval.harness import default_recordings, evaluate
-    from occ4m.eval.report import bar_chart, build_results, write_reports
-    from occ4m.sim.record import parse_seeds, parse_tasks
-
     tasks = parse_tasks(args.tasks)
     seeds = parse_seeds(args.seeds)
     if not seeds:
@@ -85,8 +86,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     config = cfg.describe()
     if args.e2e:
-        from occ4m.eval.e2e import executor_available
-
         config["e2e_note"] = executor_available() or "executed"
 
     def report(results: Results) -> tuple[Path, Path]:
@@ -108,9 +107,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def write_qualitative(cfg: EvalConfig, results: Results, tasks: list[str]) -> list[Path]:
     """One strip per task: its first evaluated seed (T1c first, as in the paper's figure)."""
-    from occ4m.eval.report import qualitative_figure
-    from occ4m.recording import episode_dir, load_episode
-
     out = []
     for task in sorted(tasks, key=lambda t: t != "T1c"):
         seed = cfg.seeds[0]

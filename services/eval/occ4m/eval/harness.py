@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing as mp
 import os
 import sys
 import time
@@ -20,9 +21,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from occ4m.eval.methods import RUNNERS, MethodOutput, RunConfig, framesamp_available
+from tqdm import tqdm
+
+import occ4m.sim
+from occ4m.eval.e2e import executor_available, run_e2e
+from occ4m.eval.methods import MethodOutput, RunConfig, Runner, get_method
 from occ4m.eval.metrics import Decision, MemoryScore, MetricConfig, memory_success
 from occ4m.recording import episode_dir, load_episode
+from occ4m.sim.record import record_many
 
 #: ``{method: {task: {seed: result record}}}``
 Results = dict[str, dict[str, dict[int, dict[str, Any]]]]
@@ -34,8 +40,6 @@ NOT_RECORDED = {"oracle.py", "motion.py", "service.py"}
 
 def sim_source_hash() -> str:
     """Hash of the sim's source: recordings made by other sim code are not reused."""
-    import occ4m.sim
-
     root = Path(next(iter(occ4m.sim.__path__)))
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
@@ -66,16 +70,15 @@ class EvalConfig:
     progress: bool = True
     block: int = 5  # seeds recorded and evaluated together
 
+    def __post_init__(self) -> None:
+        for m in self.methods:
+            get_method(m)  # an unknown name is refused here, with the registered ones
+
     def method_key(self, method: str) -> dict[str, Any]:
-        """What a method's result depends on (a stored result under another key is recomputed)."""
-        key: dict[str, Any] = {"method": method, "threshold_m": self.metric.threshold_m, "e2e": self.e2e}
-        if method in ("occ4m", "oracle-actions"):
-            key |= {"planner": self.run.planner, "detector": self.run.detector}
-        elif method == "oracle-memory":
-            key |= {"planner": self.run.planner}
-        elif method == "framesamp":
-            key |= {"backend": self.run.framesamp_backend, "k": self.run.framesamp_k}
-        return key
+        """What a method's result depends on (a stored result under another key is recomputed): the
+        metric threshold, whether plans are executed, and the run settings the method registered."""
+        base = {"method": method, "threshold_m": self.metric.threshold_m, "e2e": self.e2e}
+        return base | get_method(method).key_of(self.run)
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -116,26 +119,20 @@ def _todo(cfg: EvalConfig, task: str, seed: int) -> list[str]:
     for m in cfg.methods:
         r = load_result(cfg.out, m, task, seed)
         stale = r is None or r.get("key") != cfg.method_key(m) or bool(r.get("crashed"))
-        if stale or (cfg.e2e and r is not None and r.get("e2e") is None and _can_e2e()):
+        if stale or (cfg.e2e and r is not None and r.get("e2e") is None and executor_available() is None):
             out.append(m)
     return out
-
-
-def _can_e2e() -> bool:
-    from occ4m.eval.e2e import executor_available
-
-    return executor_available() is None
 
 
 def evaluate_episode(cfg: EvalConfig, task: str, seed: int, methods: Sequence[str]) -> list[dict[str, Any]]:
     """Replay one recording to each of ``methods``; write and return their result records."""
     episode = load_episode(episode_dir(cfg.recordings, task, seed))
-    cache: dict[Any, MethodOutput] = {}
-    crashed: set[Any] = set()
-    wall: dict[Any, float] = {}
+    cache: dict[Runner, MethodOutput] = {}  # methods sharing a runner share its output
+    crashed: set[Runner] = set()
+    wall: dict[Runner, float] = {}
     records = []
     for m in methods:
-        runner = RUNNERS[m]
+        runner = get_method(m).run
         if runner not in cache or cfg.e2e:  # execution changes the memory: a fresh one per method
             t0 = time.perf_counter()
             try:
@@ -149,8 +146,6 @@ def evaluate_episode(cfg: EvalConfig, task: str, seed: int, methods: Sequence[st
         score: MemoryScore = memory_success(episode.meta, output.decision, cfg.metric)
         e2e: dict[str, Any] | None = None
         if cfg.e2e:
-            from occ4m.eval.e2e import run_e2e
-
             e2e = run_e2e(episode, m, output)
         record = {
             "task": task,
@@ -181,17 +176,17 @@ def evaluate(cfg: EvalConfig, on_block: Callable[[Results], object] | None = Non
     Seeds go in blocks of ``cfg.block``: each block's episodes are recorded (where missing) and evaluated
     before the next, and ``on_block`` gets the results so far, so a long run reports every condition evenly
     as it goes."""
-    methods = list(cfg.methods)
-    if "framesamp" in methods and (why := framesamp_available(cfg.run)) is not None:
-        print(f"occ4m eval: skipping FrameSamp: {why}", file=sys.stderr)
-        methods.remove("framesamp")
+    methods = []
+    for m in cfg.methods:
+        if (why := get_method(m).why_not(cfg.run)) is not None:
+            print(f"occ4m eval: skipping {get_method(m).paper_name}: {why}", file=sys.stderr)
+        else:
+            methods.append(m)
     cfg.methods = methods
     cfg.recordings.mkdir(parents=True, exist_ok=True)
     blocks = [cfg.seeds[i : i + cfg.block] for i in range(0, len(cfg.seeds), max(1, cfg.block))]
     bar: Any = None
     if cfg.progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=len(cfg.seeds) * len(cfg.tasks), desc="eval", unit="ep", file=sys.stderr)
     for seeds in blocks:
         _evaluate_block(cfg, seeds, bar)
@@ -203,8 +198,6 @@ def evaluate(cfg: EvalConfig, on_block: Callable[[Results], object] | None = Non
 
 
 def _evaluate_block(cfg: EvalConfig, seeds: list[int], bar: Any) -> None:
-    from occ4m.sim.record import record_many
-
     jobs = [(cfg, t, s, todo) for s in seeds for t in cfg.tasks if (todo := _todo(cfg, t, s))]
     if bar is not None:
         bar.update(len(seeds) * len(cfg.tasks) - len(jobs))
@@ -219,8 +212,6 @@ def _evaluate_block(cfg: EvalConfig, seeds: list[int], bar: Any) -> None:
             for job in jobs:
                 yield _job(job)
         else:
-            import multiprocessing as mp
-
             with mp.get_context("spawn").Pool(cfg.jobs) as pool:
                 yield from pool.imap_unordered(_job, jobs)
 

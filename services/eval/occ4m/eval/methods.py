@@ -1,38 +1,41 @@
-"""The methods and diagnostics the harness replays each recording to (paper Section 3.1).
+"""The methods and diagnostics the harness replays each recording to (paper Section 3.1), in one registry.
 
 - ``occ4m``: perception -> memory -> planner, over the recorded shoulder frames;
-- ``oracle-memory``: the memory fed from simulator state (``occ4m.sim.oracle.oracle_frames``), same planner;
-- ``oracle-plan`` (oracle memory+plan): the task's ground-truth plan;
 - ``oracle-actions``: OCC4M's memory decision, executed from privileged state (only its end-to-end result
   differs from ``occ4m``);
+- ``oracle-memory``: the memory fed from simulator state (``occ4m.sim.oracle.oracle_frames``), same planner;
+- ``oracle-plan`` (oracle memory+plan): the task's ground-truth plan;
 - ``framesamp``: the raw-history VLM baseline (``occ4m.planner.framesamp``), when a VLM backend is set.
 
 Every method turns one :class:`~occ4m.recording.Episode` into a :class:`MethodOutput`: the memory
-decision, the plan behind it and the final memory snapshot (for execution and figures).
+decision, the plan behind it and the final memory snapshot (for execution and figures). A method is one
+decorated runner; the decorator also says what its result depends on, so a stored result made under
+another configuration is recomputed:
+
+    @register_method("my-method", paper_name="My method", key=("planner",))
+    def run_my_method(episode: Episode, cfg: RunConfig) -> MethodOutput: ...
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from occ4m.eval.episode import ground_truth_plan as track_bound_plan
 from occ4m.eval.metrics import Decision, PredictedTransfer
+from occ4m.executor.binding import BindingError, resolve
+from occ4m.memory.tracker import Memory
+from occ4m.perception import PerceptionConfig
+from occ4m.perception.episodes import perceive_episode, perception_for
+from occ4m.planner import PlanningError, plan
+from occ4m.planner.framesamp import FrameSampConfig, framesamp_episode
+from occ4m.planner.llm import make_model
 from occ4m.recording import Episode, EpisodeMeta
 from occ4m.schemas import MemoryConfig, MemorySnapshot, Plan, PlanStep, Target
-
-METHODS = ["occ4m", "oracle-actions", "oracle-memory", "oracle-plan", "framesamp"]
-#: ``--oracle`` word -> method
-ORACLES = {"memory": "oracle-memory", "plan": "oracle-plan", "actions": "oracle-actions"}
-#: How the paper's tables name each method
-PAPER_NAMES = {
-    "occ4m": "OCC4M",
-    "oracle-actions": "OCC4M + oracle actions",
-    "oracle-memory": "OCC4M + oracle memory",
-    "oracle-plan": "OCC4M + oracle memory+plan",
-    "framesamp": "FrameSamp",
-}
+from occ4m.sim.oracle import oracle_frames
 
 
 @dataclass
@@ -56,11 +59,89 @@ class RunConfig:
     framesamp_k: int = 32
 
 
+Runner = Callable[[Episode, RunConfig], MethodOutput]
+
+
+# ------------------------------------------------------------------------------------------ registry
+@dataclass(frozen=True)
+class Method:
+    """One registered method.
+
+    ``key``: the :class:`RunConfig` fields its result depends on (besides the metric threshold and whether
+    plans are executed); ``oracle``: the ``occ4m eval --oracle`` word that selects it; ``live_state``: its
+    execution feeds the memory from simulator state (``occ4m.eval.e2e.StatePerception``) rather than from
+    its own perception; ``available``: None when it can run with a config, else why not."""
+
+    name: str
+    run: Runner
+    paper_name: str
+    key: tuple[str, ...] = ()
+    oracle: str | None = None
+    live_state: bool = False
+    available: Callable[[RunConfig], str | None] | None = None
+
+    def key_of(self, cfg: RunConfig) -> dict[str, Any]:
+        return {f: getattr(cfg, f) for f in self.key}
+
+    def why_not(self, cfg: RunConfig) -> str | None:
+        return None if self.available is None else self.available(cfg)
+
+
+#: name -> method, in registration order (the order of ``--methods all`` and of the report's rows)
+METHODS: dict[str, Method] = {}
+
+
+class UnknownMethodError(ValueError):
+    """A method name nothing registered."""
+
+
+def register_method(
+    name: str,
+    *,
+    paper_name: str,
+    key: Sequence[str] = (),
+    oracle: str | None = None,
+    live_state: bool = False,
+    available: Callable[[RunConfig], str | None] | None = None,
+) -> Callable[[Runner], Runner]:
+    """Decorator: register a runner under ``name`` (one runner may serve several methods)."""
+    unknown = sorted(set(key) - {f.name for f in dataclasses.fields(RunConfig)})
+    if unknown:
+        raise ValueError(f"method {name!r}: {unknown} are not RunConfig fields")
+    if name in METHODS:
+        raise ValueError(f"method {name!r} is already registered")
+    if oracle is not None and oracle in oracles():
+        raise ValueError(f"--oracle {oracle} already selects {oracles()[oracle]!r}")
+
+    def register(run: Runner) -> Runner:
+        METHODS[name] = Method(name, run, paper_name, tuple(key), oracle, live_state, available)
+        return run
+
+    return register
+
+
+def get_method(name: str) -> Method:
+    """The registered method ``name``; an unknown name is refused with the registered ones."""
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise UnknownMethodError(f"unknown method {name!r}; registered: {', '.join(METHODS)}") from None
+
+
+def oracles() -> dict[str, str]:
+    """``--oracle`` word -> method name."""
+    return {m.oracle: m.name for m in METHODS.values() if m.oracle is not None}
+
+
+def paper_name(name: str) -> str:
+    """How the paper's tables name a method (its own name when it is not registered)."""
+    return METHODS[name].paper_name if name in METHODS else name
+
+
+# ------------------------------------------------------------------------------------------ shared parts
 def decision_from_plan(plan: Plan, snapshot: MemorySnapshot) -> Decision:
     """The memory decision a plan commits to: each pick opens a transfer at its target's current location
     (a live track: its position or, hidden beneath a cover, the cover's), the next place/drop closes it."""
-    from occ4m.executor.binding import BindingError, resolve
-
     labels = {o.id: o.label for o in snapshot.objects}
     transfers: list[PredictedTransfer] = []
     for step in plan.steps:
@@ -110,9 +191,7 @@ def memory_config(meta: EpisodeMeta) -> MemoryConfig:
     return MemoryConfig(cover_labels=covers) if covers else MemoryConfig()
 
 
-def _plan_over(memory: Any, perception: Any, meta: EpisodeMeta, cfg: RunConfig) -> MethodOutput:
-    from occ4m.planner import PlanningError, plan
-
+def _plan_over(memory: Memory, perception: Any, meta: EpisodeMeta, cfg: RunConfig) -> MethodOutput:
     snapshot = memory.snapshot()
     try:
         p = plan(meta.goal, snapshot, cfg.planner, places=meta.places())
@@ -123,13 +202,9 @@ def _plan_over(memory: Any, perception: Any, meta: EpisodeMeta, cfg: RunConfig) 
     return MethodOutput(decision_from_plan(p, snapshot), p, snapshot, memory, perception)
 
 
-def perceived_memory(episode: Episode, cfg: RunConfig) -> tuple[Any, Any]:
+def perceived_memory(episode: Episode, cfg: RunConfig) -> tuple[Any, Memory]:
     """Perception over every recorded shoulder frame (``occ4m.perception.episodes``), folded into a fresh
     memory; returns (perception, memory)."""
-    from occ4m.memory.tracker import Memory
-    from occ4m.perception import PerceptionConfig
-    from occ4m.perception.episodes import perceive_episode, perception_for
-
     perception = perception_for(episode, PerceptionConfig.model_validate({"detector": cfg.detector}))
     memory = Memory(memory_config(episode.meta))
     for frame in perceive_episode(episode, perception):
@@ -137,38 +212,12 @@ def perceived_memory(episode: Episode, cfg: RunConfig) -> tuple[Any, Any]:
     return perception, memory
 
 
-def oracle_memory(episode: Episode) -> Any:
+def oracle_memory(episode: Episode) -> Memory:
     """A memory fed from simulator state (``occ4m.sim.oracle.oracle_frames``)."""
-    from occ4m.memory.tracker import Memory
-    from occ4m.sim.oracle import oracle_frames
-
     memory = Memory(memory_config(episode.meta))
     for frame in oracle_frames(episode):
         memory.update(frame)
     return memory
-
-
-def run_occ4m(episode: Episode, cfg: RunConfig) -> MethodOutput:
-    perception, memory = perceived_memory(episode, cfg)
-    return _plan_over(memory, perception, episode.meta, cfg)
-
-
-def run_oracle_memory(episode: Episode, cfg: RunConfig) -> MethodOutput:
-    return _plan_over(oracle_memory(episode), None, episode.meta, cfg)
-
-
-def run_oracle_plan(episode: Episode, cfg: RunConfig) -> MethodOutput:
-    """The ground-truth decision; for execution, the ground-truth plan over the oracle memory (picks bound
-    to the track nearest each true object, places at the true points: ``occ4m.eval.episode``)."""
-    memory = oracle_memory(episode)
-    snapshot = memory.snapshot()
-    try:
-        from occ4m.eval.episode import ground_truth_plan as executor_gt_plan
-
-        p = executor_gt_plan(episode, snapshot)
-    except (ImportError, LookupError):
-        p = ground_truth_plan(episode.meta)
-    return MethodOutput(ground_truth_decision(episode.meta), p, snapshot, memory, None)
 
 
 def configured_vlm() -> str | None:
@@ -187,20 +236,51 @@ def framesamp_available(cfg: RunConfig) -> str | None:
             "no VLM backend configured (--framesamp-backend gemini|openai, or GEMINI_API_KEY / "
             "OPENAI_BASE_URL in the environment)"
         )
-    try:
-        import occ4m.planner.framesamp  # noqa: F401
-    except ImportError:
-        return "occ4m.planner.framesamp is not installed"
     return None
 
 
+# ------------------------------------------------------------------------------------------ the methods
+# Decorators apply bottom-up: "occ4m" is registered before "oracle-actions".
+@register_method(
+    "oracle-actions", paper_name="OCC4M + oracle actions", key=("planner", "detector"), oracle="actions",
+    live_state=True,
+)  # fmt: skip
+@register_method("occ4m", paper_name="OCC4M", key=("planner", "detector"))
+def run_occ4m(episode: Episode, cfg: RunConfig) -> MethodOutput:
+    perception, memory = perceived_memory(episode, cfg)
+    return _plan_over(memory, perception, episode.meta, cfg)
+
+
+@register_method(
+    "oracle-memory", paper_name="OCC4M + oracle memory", key=("planner",), oracle="memory", live_state=True
+)
+def run_oracle_memory(episode: Episode, cfg: RunConfig) -> MethodOutput:
+    return _plan_over(oracle_memory(episode), None, episode.meta, cfg)
+
+
+@register_method("oracle-plan", paper_name="OCC4M + oracle memory+plan", oracle="plan", live_state=True)
+def run_oracle_plan(episode: Episode, cfg: RunConfig) -> MethodOutput:
+    """The ground-truth decision; for execution, the ground-truth plan over the oracle memory (picks bound
+    to the track nearest each true object, places at the true points: ``occ4m.eval.episode``), or at the
+    true points where the memory holds no object of a pick's label."""
+    memory = oracle_memory(episode)
+    snapshot = memory.snapshot()
+    try:
+        p = track_bound_plan(episode, snapshot)
+    except LookupError:
+        p = ground_truth_plan(episode.meta)
+    return MethodOutput(ground_truth_decision(episode.meta), p, snapshot, memory, None)
+
+
+@register_method(
+    "framesamp",
+    paper_name="FrameSamp",
+    key=("framesamp_backend", "framesamp_k"),
+    available=framesamp_available,
+)
 def run_framesamp(episode: Episode, cfg: RunConfig) -> MethodOutput:
     """FrameSamp (``occ4m.planner.framesamp``): K frames and the goal to a VLM, pixels back-projected with
     the named frame's calibration. A malformed or empty answer is a memory failure (Appendix C)."""
-    from occ4m.planner import PlanningError
-    from occ4m.planner.framesamp import FrameSampConfig, framesamp_episode
-    from occ4m.planner.llm import make_model
-
     backend = cfg.framesamp_backend or configured_vlm() or "gemini"
     try:
         result = framesamp_episode(episode, make_model(backend), FrameSampConfig(k=cfg.framesamp_k))
@@ -217,12 +297,3 @@ def run_framesamp(episode: Episode, cfg: RunConfig) -> MethodOutput:
         for t in result.transfers
     ]
     return MethodOutput(Decision(transfers), result.plan)
-
-
-RUNNERS: dict[str, Callable[[Episode, RunConfig], MethodOutput]] = {
-    "occ4m": run_occ4m,
-    "oracle-actions": run_occ4m,
-    "oracle-memory": run_oracle_memory,
-    "oracle-plan": run_oracle_plan,
-    "framesamp": run_framesamp,
-}

@@ -14,8 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from occ4m.eval.methods import PAPER_NAMES
+from occ4m.eval.methods import paper_name
 from occ4m.eval.metrics import MemoryScore, median_error, rate
+from occ4m.executor.render import GREEN, PINK, YELLOW, draw_ring
+from occ4m.geometry import Calibration, reproject
+from occ4m.sim.oracle import camera_info
 
 #: The conditions of the paper's Table 2 (its means average these seven; T1b is in the viewpoint table).
 TABLE2 = ["T1", "T1c", "T2", "T3", "T4", "T5", "T6"]
@@ -117,7 +120,7 @@ def results_markdown(summary: Mapping[str, Any], tasks: Sequence[str]) -> str:
         lines.append("|---|" + "---:|" * (len(cols) + 1))
         for m, s in methods.items():
             cells = [_pct(s["conditions"][t][key]) for t in cols]
-            lines.append(f"| {PAPER_NAMES.get(m, m)} | " + " | ".join(cells) + f" | {_pct(s['mean'][key])} |")
+            lines.append(f"| {paper_name(m)} | " + " | ".join(cells) + f" | {_pct(s['mean'][key])} |")
             if m in paper:
                 p = paper[m]
                 lines.append(
@@ -132,7 +135,7 @@ def results_markdown(summary: Mapping[str, Any], tasks: Sequence[str]) -> str:
             "## Viewpoint-transfer control (memory / end-to-end success, %)",
             "",
             "| Condition | "
-            + " | ".join(PAPER_NAMES.get(m, m) for m in methods)
+            + " | ".join(paper_name(m) for m in methods)
             + " | paper OCC4M | paper FrameSamp |",
             "|---|" + "---:|" * (len(methods) + 2),
         ]
@@ -158,7 +161,7 @@ def results_markdown(summary: Mapping[str, Any], tasks: Sequence[str]) -> str:
             c = s["conditions"].get(t)
             e = None if c is None else c["median_error_m"]
             cells.append("–" if e is None else f"{100 * e:.1f}")
-        lines.append(f"| {PAPER_NAMES.get(m, m)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {paper_name(m)} | " + " | ".join(cells) + " |")
     lines += ["", "Paper, T1c: OCC4M 1.2 cm, FrameSamp 28.8 cm.", ""]
     return "\n".join(lines)
 
@@ -180,13 +183,20 @@ def write_reports(summary: Mapping[str, Any], tasks: Sequence[str], out: Path) -
 
 
 # ------------------------------------------------------------------------------------------ figures
-def bar_chart(summary: Mapping[str, Any], tasks: Sequence[str], path: Path) -> Path:
-    """Grouped bars per condition: memory success (and end-to-end success where run) per method."""
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend, imported when a figure is drawn (it is heavy to import and
+    the tables need none of it)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def bar_chart(summary: Mapping[str, Any], tasks: Sequence[str], path: Path) -> Path:
+    """Grouped bars per condition: memory success (and end-to-end success where run) per method."""
+    plt = _pyplot()
     methods: Mapping[str, Any] = summary["methods"]
     keys = [("memory_success", "Memory success")]
     if any(c["e2e_success"] is not None for s in methods.values() for c in s["conditions"].values()):
@@ -200,7 +210,7 @@ def bar_chart(summary: Mapping[str, Any], tasks: Sequence[str], path: Path) -> P
         for k, (m, s) in enumerate(methods.items()):
             vals = [s["conditions"].get(t, {}).get(key) for t in tasks]
             ys = [np.nan if v is None else 100 * v for v in vals]
-            ax.bar(x + (k - (len(methods) - 1) / 2) * width, ys, width, label=PAPER_NAMES.get(m, m))
+            ax.bar(x + (k - (len(methods) - 1) / 2) * width, ys, width, label=paper_name(m))
         paper = PAPER_MEMORY if key == "memory_success" else PAPER_E2E
         if "occ4m" in methods:
             px = [i for i, t in enumerate(tasks) if t in paper["occ4m"]]
@@ -250,15 +260,7 @@ def qualitative_figure(
     """The paper's T1c-style strip: the first frame, the first event's frame and the final frame; on the
     final frame, rings where each method's scored targets reproject (eq. 1) — yellow OCC4M, pink FrameSamp
     — and green where the ground truth does."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from occ4m.executor.render import GREEN, PINK, YELLOW, draw_ring
-    from occ4m.geometry import Calibration, reproject
-    from occ4m.sim.oracle import camera_info
-
+    plt = _pyplot()
     meta = episode.meta
     n = episode.num_frames
     event_frames = [int(e["frame"]) for e in meta.events if 0 < int(e["frame"]) < n - 1]
