@@ -26,7 +26,7 @@ A missing, malformed or incomplete decision is a failure with the reason named.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -249,6 +249,21 @@ def score_t6(meta: EpisodeMeta, decision: Decision, cfg: MetricConfig) -> Memory
     return _judge(errors, cfg, [])
 
 
+Scorer = Callable[[EpisodeMeta, Decision, MetricConfig], MemoryScore]
+
+#: task -> its row of Table 4
+SCORERS: dict[str, Scorer] = {
+    "T1": score_transfers,
+    "T1b": score_transfers,
+    "T1c": score_transfers,
+    "T2": score_t2,
+    "T3": score_transfers,
+    "T4": score_t4,
+    "T5": score_transfers,
+    "T6": score_t6,
+}
+
+
 def memory_success(meta: EpisodeMeta, decision: Decision, cfg: MetricConfig | None = None) -> MemoryScore:
     """Score one episode's memory decision by its task's row of Table 4."""
     cfg = cfg or MetricConfig()
@@ -256,16 +271,10 @@ def memory_success(meta: EpisodeMeta, decision: Decision, cfg: MetricConfig | No
         return _fail(f"no decision: {decision.error}")
     if not decision.transfers:
         return _fail("empty decision")
-    task = meta.task
-    if task == "T2":
-        return score_t2(meta, decision, cfg)
-    if task == "T4":
-        return score_t4(meta, decision, cfg)
-    if task == "T6":
-        return score_t6(meta, decision, cfg)
-    if task in {"T1", "T1b", "T1c", "T3", "T5"}:
-        return score_transfers(meta, decision, cfg)
-    raise ValueError(f"no memory metric for task {task!r}")
+    scorer = SCORERS.get(meta.task)
+    if scorer is None:
+        raise ValueError(f"no memory metric for task {meta.task!r}")
+    return scorer(meta, decision, cfg)
 
 
 def median_error(scores: Sequence[MemoryScore]) -> float | None:
