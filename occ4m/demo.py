@@ -30,6 +30,23 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import httpx
+from tqdm import tqdm
+
+from occ4m import transport
+from occ4m.eval.e2e import run_e2e
+from occ4m.eval.harness import EvalConfig, default_recordings, result_path
+from occ4m.eval.methods import MethodOutput, decision_from_plan, memory_config
+from occ4m.eval.metrics import Decision, memory_success
+from occ4m.eval.report import bar_chart, build_results, qualitative_figure, write_reports
+from occ4m.memory.tracker import Memory
+from occ4m.perception import Perception, PerceptionConfig
+from occ4m.perception.episodes import object_heights, perception_for
+from occ4m.recording import Episode, episode_dir, load_episode
+from occ4m.schemas import DetectionFrame, MemoryConfig, MemorySnapshot, Plan
+from occ4m.sim.record import parse_seeds, parse_tasks, record_many
+from occ4m.sim.service import FramePlayer
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -37,8 +54,6 @@ class Services:
     """`occ4m up --only memory,perception,planner` for one vocabulary, and a client session to it."""
 
     def __init__(self, robot: str, vocabulary: Sequence[str], heights: dict[str, float]) -> None:
-        from occ4m import transport
-
         self.router_port, self.http_port = transport.free_port(), transport.free_port()
         self.token = secrets.token_hex(16)
         env = {
@@ -65,9 +80,7 @@ class Services:
                 self.close()
                 raise RuntimeError(f"services did not come up (alive: {sorted(watcher.alive)})")
 
-    def reset(self, config: Any) -> None:
-        import httpx
-
+    def reset(self, config: MemoryConfig) -> None:
         r = httpx.post(
             f"http://127.0.0.1:{self.http_port}/reset",
             content=config.model_dump_json(),
@@ -88,14 +101,8 @@ class Services:
                     self.up.kill()
 
 
-def run_episode(services: Services, episode: Any, timeout: float = 180.0) -> dict[str, Any]:
+def run_episode(services: Services, episode: Episode, timeout: float = 180.0) -> dict[str, Any]:
     """Publish the episode's frames, wait for the memory to fold the last one, query the planner once."""
-    from occ4m.eval.methods import MethodOutput, decision_from_plan, memory_config
-    from occ4m.eval.metrics import Decision
-    from occ4m.memory.tracker import Memory
-    from occ4m.schemas import DetectionFrame, MemorySnapshot, Plan
-    from occ4m.sim.service import FramePlayer
-
     meta = episode.meta
     last = episode.num_frames - 1
     services.reset(memory_config(meta))
@@ -157,16 +164,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
 
-    from tqdm import tqdm
-
-    from occ4m.eval.e2e import run_e2e
-    from occ4m.eval.harness import EvalConfig, default_recordings, result_path
-    from occ4m.eval.metrics import memory_success
-    from occ4m.eval.report import bar_chart, build_results, qualitative_figure, write_reports
-    from occ4m.perception.episodes import object_heights, perception_for
-    from occ4m.recording import episode_dir, load_episode
-    from occ4m.sim.record import parse_seeds, parse_tasks, record_many
-
     tasks, seeds = parse_tasks(args.tasks), parse_seeds(args.seeds)
     recordings = args.recordings or default_recordings()
     t_start = time.perf_counter()
@@ -192,8 +189,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 e2e = None
                 if k < args.e2e_seeds:
                     bar.set_postfix_str(f"{task}_{seed} executing")
-                    from occ4m.perception import Perception, PerceptionConfig
-
                     base = perception_for(episode, PerceptionConfig())
                     output.perception = Perception(base.config, vocabulary=vocabulary, object_heights=heights)
                     e2e = run_e2e(episode, "occ4m", output)
