@@ -1,4 +1,4 @@
-# OCC4M services, one container each, joined through one Zenoh router (DESIGN.md, "The loop").
+# OCC4M services, one container each, joined through one Zenoh router (docs/DESIGN.md, "The loop").
 #
 #   docker compose up            containers (each image installs only its own service's dependencies)
 #   occ4m up [--only a,b]        the same services as local processes, from each service's `x-local`

@@ -1,4 +1,4 @@
-"""The `occ4m` command line (DESIGN.md, "Command line").
+"""The `occ4m` command line (docs/DESIGN.md, "Command line").
 
 Each subcommand lives in the part of the project that owns it and is imported only when called, so a host
 that installed only the memory service can still run `occ4m memory replay` without ManiSkill or torch.

@@ -1,4 +1,4 @@
-"""`occ4m serve SERVICE [ARGS]`: run one service of the loop (DESIGN.md, "The loop").
+"""`occ4m serve SERVICE [ARGS]`: run one service of the loop (docs/DESIGN.md, "The loop").
 
 Each service lives in its own distribution as `occ4m.<service>.service:main(argv) -> int`, so a host runs
 only what it installed: a GPU perception host has no ManiSkill, the memory host no torch. Every service

@@ -1,4 +1,5 @@
-"""Zenoh transport: the one place that knows sessions, endpoints and key expressions (DESIGN.md, "Zenoh keys").
+"""Zenoh transport: the one place that knows sessions, endpoints and key expressions
+(docs/DESIGN.md, "Zenoh keys").
 
 Configuration comes from environment variables, overridden by command-line flags:
 
@@ -11,8 +12,8 @@ Configuration comes from environment variables, overridden by command-line flags
 | `OCC4M_ROBOT` | `--robot` | robot namespace, so several robots share one fabric | `robot0` |
 | `OCC4M_ZENOH_CONFIG` | `--zenoh-config` | a Zenoh JSON5 config file applied first (TLS, authentication, access control: `deploy/zenoh/`) | none |
 
-Every key is built by `Keys`, which mirrors DESIGN.md's key table row by row. Liveliness tokens live under
-`occ4m/<robot>/@alive/<service>`; `wait_alive` waits for them (the launcher and the tests never sleep).
+Every key is built by `Keys`, which mirrors docs/DESIGN.md's key table row by row. Liveliness tokens live
+under `occ4m/<robot>/@alive/<service>`; `wait_alive` waits for them (the launcher and the tests never sleep).
 Loss-sensitive topics (detections, cue) are published with congestion control BLOCK: DROP was measured to
 lose 4-56 % of messages under load.
 
@@ -199,7 +200,7 @@ def join(args: argparse.Namespace, log: logging.Logger) -> tuple[TransportConfig
 
 
 class Keys:
-    """Key expressions of one robot namespace; one method per row of DESIGN.md's key table."""
+    """Key expressions of one robot namespace; one method per row of docs/DESIGN.md's key table."""
 
     def __init__(self, robot: str = DEFAULT_ROBOT) -> None:
         self.robot = _chunk(robot, "robot namespace")

@@ -1,4 +1,4 @@
-"""Screenshot of the live memory viewer on a recorded episode (the picture in the README, "Live viewer").
+"""Screenshot of the live memory viewer on a recorded episode (the picture in docs/viewer.md).
 
     .venv/bin/python -m occ4m record --task T4 --seeds 0 --out .cache/viewer-demo
     .venv/bin/python scripts/viewer_screenshot.py .cache/viewer-demo/T4_0 --detections ground_truth \

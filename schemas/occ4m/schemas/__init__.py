@@ -1,6 +1,7 @@
-"""The wire contract of OCC4M: every message that crosses a service boundary (DESIGN.md, "Message contracts").
+"""The wire contract of OCC4M: every message that crosses a service boundary
+(docs/DESIGN.md, "Message contracts").
 
-Models validate and nothing else. Field names are fixed by DESIGN.md; extra fields may be added later, so
+Models validate and nothing else. Field names are fixed by docs/DESIGN.md; extra fields may be added later, so
 incoming messages ignore unknown fields, while configuration files forbid them (a typo must not pass).
 """
 

@@ -12,7 +12,7 @@ from occ4m.schemas.types import MESSAGE, Finite, Time
 Row3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 Row4 = Annotated[list[Finite], Field(min_length=4, max_length=4)]
 
-#: Tolerance on R^T R = I for world_to_camera: calibrations arrive rounded (DESIGN.md).
+#: Tolerance on R^T R = I for world_to_camera: calibrations arrive rounded (docs/DESIGN.md).
 ORTHONORMAL_TOL = 1e-4
 
 

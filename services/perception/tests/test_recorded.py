@@ -2,7 +2,7 @@
 
 Ground truth comes from each episode's `object_poses`; which objects the 2 cm planar bound applies to,
 and what counts as an explained detection, is `occ4m.perception.scoring` (resting, whole in view, nothing
-hovering over it). The same scoring runs over unseen seeds outside the test suite (README, "Perception").
+hovering over it). The same scoring runs over unseen seeds outside the test suite (docs/perception.md).
 """
 
 from __future__ import annotations

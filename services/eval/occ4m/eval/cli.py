@@ -1,4 +1,4 @@
-"""``occ4m eval``: replay recordings to methods, score them, write results and figures (DESIGN.md).
+"""``occ4m eval``: replay recordings to methods, score them, write results and figures (docs/DESIGN.md).
 
     occ4m eval --tasks T1,T1b,T1c,T2,T3,T4,T5,T6 --seeds 0-49 --out DIR [--planner rules]
                [--oracle memory|plan|actions] [--methods occ4m,oracle-memory,...|all] [--e2e]

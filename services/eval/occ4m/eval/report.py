@@ -1,4 +1,4 @@
-"""Outputs of an evaluation: ``results.json`` (DESIGN.md shape), ``results.md`` laid out like the paper's
+"""Outputs of an evaluation: ``results.json`` (docs/DESIGN.md shape), ``results.md`` laid out like the paper's
 Table 2 (rows: methods; columns: conditions and mean) and viewpoint table (T1/T1b/T1c), each beside the
 paper's numbers, and figures: a per-condition bar chart and qualitative frames with rings (yellow: OCC4M's
 prediction, green: ground truth, pink: FrameSamp) like the paper's T1c figure.
@@ -76,7 +76,7 @@ def build_results(
     config: Mapping[str, Any],
     primary: str,
 ) -> dict[str, Any]:
-    """results.json: the primary method's ``conditions`` and ``mean`` at the top (DESIGN.md), every
+    """results.json: the primary method's ``conditions`` and ``mean`` at the top (docs/DESIGN.md), every
     method under ``methods``."""
     methods = {m: summarise_method(r) for m, r in results.items()}
     top = methods.get(primary, {"conditions": {}, "mean": {"memory_success": None, "e2e_success": None}})

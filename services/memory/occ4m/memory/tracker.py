@@ -82,7 +82,7 @@ class Memory:
         return [e for e in self._events if e.seq >= seq]
 
     def snapshot_dict(self) -> dict[str, Any]:
-        """The JSON object history as plain data, in DESIGN.md's field order."""
+        """The JSON object history as plain data, in docs/DESIGN.md's field order."""
         tb, n = self._table, self._table.n
         position = np.round(tb.position[:n], 6).tolist()
         first, last = tb.first_seen[:n].tolist(), tb.last_seen[:n].tolist()
@@ -112,7 +112,7 @@ class Memory:
         return {"t": self._t, "frame": self._frame, "objects": objects}
 
     def snapshot(self) -> MemorySnapshot:
-        """The JSON object history (DESIGN.md `MemorySnapshot`), validated."""
+        """The JSON object history (docs/DESIGN.md `MemorySnapshot`), validated."""
         return MemorySnapshot.model_validate(self.snapshot_dict())
 
     def snapshot_json(self) -> bytes:

@@ -199,7 +199,7 @@ class ViewerHub:
 
     def publish_cue(self, cue: Cue | dict[str, Any] | bytes | str) -> bool:
         """The executor's live cue (target reprojected into the current view). A cue may carry the plan
-        it belongs to as an extra field `plan` (DESIGN.md: extra fields may be added); the viewer then
+        it belongs to as an extra field `plan` (docs/DESIGN.md: extra fields may be added); the viewer then
         shows that plan."""
         try:
             c = cue if isinstance(cue, Cue) else self._parse(Cue, cue)
