@@ -21,17 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
+from occ4m.geometry import look_at
 from occ4m.memory.tracker import Memory
-from occ4m.schemas import CameraInfo, DetectionFrame
+from occ4m.schemas import DetectionFrame
 
 CLASSES = ["red cube", "green cube", "blue cube", "yellow marker", "grey cover"]
-CAMERA = CameraInfo(
-    name="shoulder",
-    width=224,
-    height=224,
-    K=[[112.0, 0.0, 112.0], [0.0, 112.0, 112.0], [0.0, 0.0, 1.0]],
-    world_to_camera=[[1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 3.0]],
-)
+#: 3 m above the origin, looking straight down, 224x224 with a 90 deg field of view
+CAMERA = look_at([0.0, 0.0, 3.0], [0.0, 0.0, 0.0]).to_camera("shoulder")
 
 
 def scene_frames(n: int, frames: int, seed: int = 0) -> list[DetectionFrame]:

@@ -29,22 +29,17 @@ import zenoh
 
 from occ4m import transport
 from occ4m.executor.service import ExecutorService
+from occ4m.geometry import look_at
 from occ4m.memory.api import create_app
 from occ4m.memory.service import HttpServer, MemoryService
 from occ4m.memory.store import MemoryStore
 from occ4m.perception.detector import Instance, RGBImage
 from occ4m.perception.pipeline import Perception
 from occ4m.perception.service import PerceptionService
-from occ4m.schemas import CameraInfo, Cue, DetectionFrame
+from occ4m.schemas import Cue, DetectionFrame
 
 #: A camera 0.8 m above the table looking straight down (OpenCV convention), 224x224.
-CAMERA = CameraInfo(
-    name="shoulder",
-    width=224,
-    height=224,
-    K=[[180.0, 0.0, 112.0], [0.0, 180.0, 112.0], [0.0, 0.0, 1.0]],
-    world_to_camera=[[1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.8]],
-)
+CAMERA = look_at([0.0, 0.0, 0.8], [0.0, 0.0, 0.0], f=180.0).to_camera("shoulder")
 LABELS = ["red cube", "green cube", "blue cube"]
 
 

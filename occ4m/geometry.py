@@ -3,20 +3,19 @@
 `reproject` is paper eq. 1, u_t = pi(K_t T_{C_t<-W} x^W); `back_project_to_plane` is the paper's
 "calibrated camera ray intersected with the horizontal support plane at the object's height" (Section 2.1);
 `back_project_depth` is the measured-depth alternative. Cameras follow the OpenCV convention (x right,
-y down, z forward); pixel centres sit at integer coordinates, as in OpenCV.
+y down, z forward); pixel centres sit at integer coordinates, as in OpenCV. `look_at` places an ideal camera
+(tests, synthetic scenes, benchmarks).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-if TYPE_CHECKING:
-    from occ4m.schemas import CameraInfo
+from occ4m.schemas import CameraInfo
 
 #: Points closer than this to the camera plane (metres along the optical axis) count as not in front.
 MIN_DEPTH = 1e-6
@@ -43,11 +42,45 @@ class Calibration:
             height=camera.height,
         )
 
+    def to_camera(self, name: str) -> CameraInfo:
+        """The wire form of this calibration, for a camera called `name`."""
+        return CameraInfo(
+            name=name,
+            width=self.width,
+            height=self.height,
+            K=self.K.tolist(),
+            world_to_camera=self.world_to_camera.tolist(),
+        )
+
     @property
     def camera_center(self) -> FloatArray:
         """The camera's optical centre in the world frame, -R^T t."""
         R, t = self.world_to_camera[:, :3], self.world_to_camera[:, 3]
         return np.asarray(-R.T @ t, dtype=np.float64)
+
+
+def look_at(
+    eye: ArrayLike, target: ArrayLike, *, width: int = 224, height: int = 224, f: float | None = None
+) -> Calibration:
+    """An ideal pinhole camera at `eye` looking at `target`, with the world's z up: the image's x axis is
+    horizontal (world +x when looking straight down). Focal length `f` pixels (default width / 2, a 90 deg
+    horizontal field of view), principal point at the image centre.
+
+    >>> cam = look_at([0.0, 0.0, 0.8], [0.0, 0.0, 0.0], width=64, height=48)
+    >>> reproject([0.0, 0.0, 0.0], cam).pixel.tolist()
+    [32.0, 24.0]
+    """
+    eye_v, target_v = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    z = target_v - eye_v
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    if np.linalg.norm(x) < 1e-9:  # looking straight up or down: world x is the image's x
+        x = np.array([1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    focal = width / 2.0 if f is None else float(f)
+    K = np.array([[focal, 0.0, width / 2.0], [0.0, focal, height / 2.0], [0.0, 0.0, 1.0]])
+    return Calibration(K=K, world_to_camera=np.hstack([R, (-R @ eye_v)[:, None]]), width=width, height=height)
 
 
 @dataclass(frozen=True)

@@ -12,20 +12,10 @@ from occ4m.geometry import (
     back_project_depth,
     back_project_to_plane,
     in_image,
+    look_at,
     project_points,
     reproject,
 )
-
-
-def camera(eye, target, f=112.0, size=224) -> Calibration:
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    K = np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])
-    return Calibration(K=K, world_to_camera=np.hstack([R, (-R @ eye)[:, None]]), width=size, height=size)
-
 
 coord = st.floats(-0.4, 0.4, allow_nan=False)
 eyes = st.tuples(st.floats(-0.5, 0.5), st.floats(-0.9, -0.3), st.floats(0.3, 1.0))
@@ -34,7 +24,7 @@ eyes = st.tuples(st.floats(-0.5, 0.5), st.floats(-0.9, -0.3), st.floats(0.3, 1.0
 @settings(max_examples=200, deadline=None)
 @given(eye=eyes, x=coord, y=coord, h=st.floats(0.0, 0.1), f=st.floats(60, 400))
 def test_point_on_plane_round_trips_through_its_pixel(eye, x, y, h, f):
-    calib = camera(eye, (0.0, 0.0, 0.0), f=f)
+    calib = look_at(eye, (0.0, 0.0, 0.0), f=f)
     point = np.array([x, y, h])
     proj = reproject(point, calib)
     assert proj.in_front
@@ -46,7 +36,7 @@ def test_point_on_plane_round_trips_through_its_pixel(eye, x, y, h, f):
 @settings(max_examples=200, deadline=None)
 @given(eye=eyes, x=coord, y=coord, z=st.floats(-0.2, 0.3))
 def test_depth_back_projection_inverts_projection(eye, x, y, z):
-    calib = camera(eye, (0.0, 0.0, 0.0))
+    calib = look_at(eye, (0.0, 0.0, 0.0))
     point = np.array([x, y, z])
     proj = reproject(point, calib)
     if not proj.in_front:  # on or behind the camera plane: no measured depth can put it there
@@ -57,8 +47,30 @@ def test_depth_back_projection_inverts_projection(eye, x, y, z):
     np.testing.assert_allclose(back_project_depth(proj.pixel, proj.depth, calib), point, atol=1e-7)
 
 
+@settings(max_examples=100, deadline=None)
+@given(eye=eyes, tx=coord, ty=coord, size=st.sampled_from([(224, 224), (64, 48), (8, 8)]))
+def test_look_at_centres_the_target_keeps_the_image_x_axis_level_and_sits_at_the_eye(eye, tx, ty, size):
+    width, height = size
+    calib = look_at(eye, (tx, ty, 0.0), width=width, height=height)
+    np.testing.assert_allclose(reproject((tx, ty, 0.0), calib).pixel, [width / 2, height / 2], atol=1e-9)
+    R = calib.world_to_camera[:, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0) and abs(R[0, 2]) < 1e-12  # a rotation; no roll
+    assert R[1, 2] < 0 or R[2].tolist() == [0, 0, -1]  # image down is world down (unless looking down)
+    np.testing.assert_allclose(calib.camera_center, eye, atol=1e-12)
+    wire = Calibration.from_camera(calib.to_camera("shoulder"))
+    assert (wire.width, wire.height) == (width, height)
+    assert np.array_equal(wire.K, calib.K) and np.array_equal(wire.world_to_camera, calib.world_to_camera)
+
+
+def test_look_at_straight_down_keeps_world_x_as_image_x():
+    calib = look_at((0.3, 0.2, 0.8), (0.3, 0.2, 0.0), f=180.0)
+    assert calib.world_to_camera.tolist() == [[1, 0, 0, -0.3], [0, -1, 0, 0.2], [0, 0, -1, 0.8]]
+    assert reproject((0.4, 0.2, 0.0), calib).pixel[0] > 112  # world +x is image right
+
+
 def test_reprojection_matches_the_pinhole_formula_and_visibility_tests():
-    calib = camera((0.0, -0.5, 0.5), (0.0, 0.0, 0.0))
+    calib = look_at((0.0, -0.5, 0.5), (0.0, 0.0, 0.0))
     p = np.array([0.05, 0.02, 0.0])
     cam = calib.world_to_camera @ np.append(p, 1.0)
     expected = (calib.K @ cam)[:2] / cam[2]
@@ -75,7 +87,7 @@ def test_reprojection_matches_the_pinhole_formula_and_visibility_tests():
 
 
 def test_ray_parallel_to_or_away_from_the_plane_gives_no_point():
-    level = camera((0.0, -0.5, 0.3), (0.0, 0.5, 0.3))  # looking horizontally
+    level = look_at((0.0, -0.5, 0.3), (0.0, 0.5, 0.3))  # looking horizontally
     assert back_project_to_plane([112.0, 112.0], level, height=0.0) is None  # the centre ray is parallel
     assert back_project_to_plane([112.0, 10.0], level, height=0.0) is None  # upward ray: behind
     with pytest.raises(ValueError, match="positive finite"):

@@ -15,18 +15,13 @@ import pytest
 import zenoh
 
 from occ4m import transport
+from occ4m.geometry import look_at
 from occ4m.perception.pipeline import Perception
 from occ4m.perception.service import PerceptionService
-from occ4m.schemas import CameraInfo, DetectionFrame
+from occ4m.schemas import DetectionFrame
 
 DESIGN = Path(__file__).resolve().parents[1] / "docs" / "DESIGN.md"
-CAMERA = CameraInfo(
-    name="shoulder",
-    width=64,
-    height=48,
-    K=[[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]],
-    world_to_camera=[[1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.8]],
-)
+CAMERA = look_at([0.0, 0.0, 0.8], [0.0, 0.0, 0.0], width=64, height=48, f=50.0).to_camera("shoulder")
 
 
 def test_config_comes_from_the_environment_and_flags_override_it() -> None:

@@ -8,23 +8,13 @@ import pytest
 from occ4m.executor.base import BaseTrajectory
 from occ4m.executor.binding import BindingError, CueBinder, resolve
 from occ4m.executor.render import YELLOW, draw_ring
-from occ4m.geometry import Calibration, reproject
+from occ4m.geometry import Calibration, look_at, reproject
 from occ4m.schemas import MemorySnapshot, PlanStep, Target
 
 
 def camera_at(x: float) -> Calibration:
     """The shoulder camera of a base at (x, -0.5): 0.6 m up, looking at the table ahead."""
-    eye, target = np.array([x, -0.5, 0.6]), np.array([x, 0.0, 0.0])
-    z = (target - eye) / np.linalg.norm(target - eye)
-    xx = np.cross(z, [0, 0, 1.0])
-    xx /= np.linalg.norm(xx)
-    R = np.stack([xx, np.cross(z, xx), z])
-    return Calibration(
-        K=np.array([[112.0, 0, 112], [0, 112, 112], [0, 0, 1]]),
-        world_to_camera=np.hstack([R, (-R @ eye)[:, None]]),
-        width=224,
-        height=224,
-    )
+    return look_at([x, -0.5, 0.6], [x, 0.0, 0.0])
 
 
 def snapshot(t: float, **objects: list[float]) -> MemorySnapshot:

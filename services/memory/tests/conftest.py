@@ -1,5 +1,5 @@
-"""A stream builder for memory tests: a calibrated camera over a table and frames of labelled points.
-`look_at` (the camera) comes from `occ4m.memory.synthetic`, re-exported for the tests."""
+"""A stream builder for memory tests: a calibrated camera over a table (`occ4m.geometry.look_at`) and
+frames of labelled points."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from occ4m.memory.synthetic import look_at
+from occ4m.geometry import look_at
 from occ4m.schemas import CameraInfo, DetectionFrame
 
 
@@ -17,7 +17,9 @@ from occ4m.schemas import CameraInfo, DetectionFrame
 class Stream:
     """Frames at 10 Hz from a camera that may move; `frame(...)` appends one and returns it."""
 
-    camera: CameraInfo = field(default_factory=lambda: look_at([0.0, -0.5, 0.6], [0.0, 0.0, 0.0]))
+    camera: CameraInfo = field(
+        default_factory=lambda: look_at([0.0, -0.5, 0.6], [0.0, 0.0, 0.0]).to_camera("shoulder")
+    )
     dt: float = 0.1
     frames: list[DetectionFrame] = field(default_factory=list)
 

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from occ4m.geometry import look_at
 from occ4m.memory import tracker
 from occ4m.memory.tracker import Memory
 from occ4m.schemas import DetectionFrame, MemoryConfig, MemoryEvent
@@ -41,20 +42,8 @@ STREAMS: dict[str, tuple[int, int, int, str]] = {
 
 
 def _camera(eye: list[float], target: list[float]) -> dict[str, Any]:
-    """A 224x224 pinhole looking from `eye` at `target` (OpenCV convention, z up)."""
-    e, g = np.asarray(eye), np.asarray(target)
-    z = (g - e) / np.linalg.norm(g - e)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    K = [[112.0, 0.0, 112.0], [0.0, 112.0, 112.0], [0.0, 0.0, 1.0]]
-    return {
-        "name": "shoulder",
-        "width": 224,
-        "height": 224,
-        "K": K,
-        "world_to_camera": np.hstack([R, (-R @ e)[:, None]]).tolist(),
-    }
+    """A 224x224 pinhole looking from `eye` at `target`, as JSON."""
+    return look_at(eye, target).to_camera("shoulder").model_dump(mode="json")
 
 
 CAMERAS = [

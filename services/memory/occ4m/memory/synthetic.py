@@ -7,33 +7,14 @@ track creation. Everything is drawn from the given numpy Generator.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 
 import numpy as np
 
-from occ4m.schemas import CameraInfo, DetectionFrame
+from occ4m.geometry import look_at
+from occ4m.schemas import DetectionFrame
 
 LABELS = ("red cube", "green cube", "blue cube", "yellow cube", "grey cover")
-
-
-def look_at(eye: Sequence[float], target: Sequence[float], width: int = 224, height: int = 224) -> CameraInfo:
-    """A pinhole camera (90 deg horizontal fov) at `eye` looking at `target`, OpenCV convention, z up."""
-    eye_v, target_v = np.asarray(eye, float), np.asarray(target, float)
-    z = target_v - eye_v
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    t = -R @ eye_v
-    f = width / 2.0
-    return CameraInfo(
-        name="shoulder",
-        width=width,
-        height=height,
-        K=[[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]],
-        world_to_camera=np.hstack([R, t[:, None]]).tolist(),
-    )
 
 
 def scene(
@@ -49,7 +30,7 @@ def scene(
     """`frames` frames at 1/dt Hz of `objects` objects on a 0.6 m x 0.4 m table (well apart, so the
     scene keeps a fixed number of tracks); each frame an object is pushed 2 cm along x with probability
     `push` (staying within 8 cm of its home) and each detection is dropped with probability `drop`."""
-    camera = look_at([0.0, -0.6, 0.7], [0.0, 0.0, 0.0])
+    camera = look_at([0.0, -0.6, 0.7], [0.0, 0.0, 0.0]).to_camera("shoulder")
     grid = np.array([(x, y) for x in (-0.25, 0.0, 0.25) for y in (-0.12, 0.12)])
     pos = np.zeros((objects, 3))
     pos[:, :2] = grid[rng.permutation(len(grid))[:objects] % len(grid)] + rng.uniform(
