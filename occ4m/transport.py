@@ -257,13 +257,8 @@ class Keys:
 
 
 def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """A publisher that never drops under load (congestion control BLOCK), for detections and cues."""
+    """A publisher that never drops under load (congestion control BLOCK): every topic of the loop uses it."""
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-
-
-def latest_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """A publisher for state where only the newest value matters (snapshots): Zenoh's default DROP."""
-    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
 
 
 # -- camera frames ---------------------------------------------------------------------------------------
@@ -373,10 +368,6 @@ def decode_frame(payload: bytes, attachment: bytes | None) -> tuple[Any, Any, An
         if depth is None or depth.shape != (h, w) or depth.dtype != np.uint16:
             raise FrameError(f"depth is not a {w}x{h} 16-bit PNG")
     return header, rgb, depth
-
-
-def publish_frame(publisher: zenoh.Publisher, payload: bytes, attachment: bytes) -> None:
-    publisher.put(payload, attachment=attachment)
 
 
 # -- liveliness --------------------------------------------------------------------------------------------

@@ -21,7 +21,8 @@ import pytest
 import zenoh
 
 from occ4m import transport
-from occ4m.memory.synthetic import LABELS, look_at, scene
+from occ4m.geometry import look_at
+from occ4m.memory.synthetic import LABELS, scene
 from occ4m.memory.tracker import EVENT_LOG_SIZE, Memory
 from occ4m.schemas import DetectionFrame
 
@@ -243,7 +244,7 @@ def test_kill_9_mid_episode_then_restart_gives_the_byte_equal_snapshot(fabric, t
 
 # -- 3. restarts -------------------------------------------------------------------------------------------
 
-TINY = look_at([0.0, -0.6, 0.7], [0.0, 0.0, 0.0], width=8, height=8)
+TINY = look_at([0.0, -0.6, 0.7], [0.0, 0.0, 0.0], width=8, height=8).to_camera("shoulder")
 
 
 class Cues:
@@ -276,7 +277,7 @@ class Cues:
 
 def camera_frame(publisher: zenoh.Publisher, t: float, k: int) -> None:
     payload, header = transport.encode_frame(np.zeros((8, 8, 3), np.uint8), TINY, t, k)
-    transport.publish_frame(publisher, payload, header)
+    publisher.put(payload, attachment=header)
 
 
 def start_loop(fabric: Fabric, tmp_path: Path, journal: Path) -> None:
