@@ -123,7 +123,7 @@ class Executor:
         self.perception = perception
         self.config = config or ExecutorConfig()
         self.on_step = on_step
-        self.arm = ArmPlanner(env)
+        self.arm = ArmPlanner(self.u)
         self.dt = float(self.u.control_timestep)
         last_t = memory.t if getattr(memory, "t", None) is not None else None
         self.t: float = 0.0 if last_t is None else float(last_t) + self.dt

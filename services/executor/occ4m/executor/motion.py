@@ -5,16 +5,19 @@
 and the gripper driven by +1 (open) / -1 (closed).
 
 mplib plans for a fixed-base arm, so the planner's base pose is set to the arm mount (`panda_link0`) in
-the world frame before each plan: the mobile base may have moved since the last one.
+the world frame before each plan: the mobile base may have moved since the last one. The static scene the
+env reports (`collision_boxes()`: table tops and legs, bin walls) is added once as box obstacles, in the
+world frame, so no path and no inverse-kinematics solution passes through a table.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from occ4m.executor.protocols import Box, TaskEnv
 
 FloatArray = NDArray[np.float64]
 
@@ -40,6 +43,7 @@ def top_down_grasp(center: FloatArray, yaw: float) -> FloatArray:
 
 
 def _quat_wxyz(R: FloatArray) -> FloatArray:
+    # scipy comes with the `sim` extra, where the skills plan motions; not needed to import the executor
     from scipy.spatial.transform import Rotation
 
     x, y, z, w = Rotation.from_matrix(R).as_quat()
@@ -57,16 +61,17 @@ class ArmPath:
 
 
 class ArmPlanner:
-    """mplib over the Panda arm of the mobile Panda in a ManiSkill env (one sub-scene)."""
+    """mplib over the Panda arm of the mobile Panda in a ManiSkill env (one sub-scene), with the env's static
+    scene as obstacles."""
 
-    def __init__(self, env: Any, joint_vel_limits: float = 0.9, joint_acc_limits: float = 0.9) -> None:
+    def __init__(self, env: TaskEnv, joint_vel_limits: float = 0.9, joint_acc_limits: float = 0.9) -> None:
         # mplib and ManiSkill only where the skills drive a simulated arm (the executor's `sim` extra)
         import mplib
         from mani_skill import PACKAGE_ASSET_DIR
 
-        self.env = env.unwrapped
-        self.robot = self.env.agent.robot
-        self.dt = float(self.env.control_timestep)
+        self.env = env
+        self.robot = env.agent.robot
+        self.dt = float(env.control_timestep)
         # the arm-only Panda that the mobile Panda mounts (ManiSkill's own description)
         urdf = f"{PACKAGE_ASSET_DIR}/robots/panda/panda_v2.urdf"
         self.planner = mplib.Planner(
@@ -74,8 +79,19 @@ class ArmPlanner:
         )
         self.planner.joint_vel_limits = np.asarray(self.planner.joint_vel_limits) * joint_vel_limits
         self.planner.joint_acc_limits = np.asarray(self.planner.joint_acc_limits) * joint_acc_limits
+        self.obstacles = list(env.collision_boxes())
+        for i, box in enumerate(self.obstacles):
+            self.add_box(f"scene-{i}", box)
         self._mount = next(link for link in self.robot.get_links() if link.get_name() == "panda_link0")
         self.calls = 0
+
+    def add_box(self, name: str, box: Box) -> None:
+        """A box obstacle (world frame) that every plan and IK solution avoids (an mplib normal object)."""
+        from mplib.pymp.collision_detection import fcl  # with mplib, above
+
+        pose, half = np.asarray(box[0], dtype=np.float64), np.asarray(box[1], dtype=np.float64)
+        shape = fcl.CollisionObject(fcl.Box(2 * half), pose[:3], pose[3:])
+        self.planner.set_normal_object(name, shape)
 
     def qpos(self) -> FloatArray:
         """The robot's full qpos: base (3), arm (7), fingers (2)."""
@@ -84,30 +100,17 @@ class ArmPlanner:
     def mount_pose(self) -> FloatArray:
         return np.asarray(self._mount.pose.raw_pose[0].cpu().numpy(), dtype=np.float64)
 
-    def plan_to_pose(self, pose: FloatArray, screw_first: bool = True) -> ArmPath:
-        """A path from the current arm configuration to a TCP pose in the world frame."""
+    def plan_to_pose(self, pose: FloatArray) -> ArmPath:
+        """A path from the current arm configuration to a TCP pose in the world frame: a screw motion, or
+        RRT-Connect where the screw motion is blocked."""
         self.planner.set_base_pose(self.mount_pose())
         q = self.qpos()[N_BASE:]
         self.calls += 1
-        result: dict[str, Any] = {"status": "not tried"}
-        if screw_first:
-            result = self.planner.plan_screw(pose, q, time_step=self.dt, wrt_world=True)
+        result = self.planner.plan_screw(pose, q, time_step=self.dt, wrt_world=True)
         if result["status"] != "Success":
             result = self.planner.plan_qpos_to_pose(pose, q, time_step=self.dt, wrt_world=True)
         if result["status"] != "Success":
             raise MotionPlanningError(f"no arm path to {np.round(pose, 3).tolist()}: {result['status']}")
-        return ArmPath(np.asarray(result["position"], dtype=np.float64).reshape(-1, N_ARM))
-
-    def plan_to_qpos(self, arm_qpos: FloatArray) -> ArmPath:
-        """A collision-checked joint-space path to an arm configuration."""
-        self.planner.set_base_pose(self.mount_pose())
-        q = self.qpos()[N_BASE:]
-        self.calls += 1
-        result = self.planner.plan_qpos_to_qpos(
-            [np.asarray(arm_qpos, dtype=np.float64)], q, time_step=self.dt
-        )
-        if result["status"] != "Success":
-            return self.interpolate(arm_qpos)
         return ArmPath(np.asarray(result["position"], dtype=np.float64).reshape(-1, N_ARM))
 
     def interpolate(self, arm_qpos: FloatArray, speed: float = 1.0) -> ArmPath:

@@ -445,6 +445,21 @@ class BaseTaskEnv(BaseEnv):
         q = self.agent.robot.get_qpos()[0, :3].cpu().numpy()
         return q.astype(np.float64)
 
+    def collision_boxes(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The static scene's box collision shapes (table tops and legs, bin walls) in the world frame, as
+        (pose [x, y, z, qw, qx, qy, qz], half size [hx, hy, hz]): the obstacles a motion planner keeps the
+        arm clear of. Read from the built scene (SAPIEN's public entity API), so it always matches it."""
+        boxes = []
+        for entity in self.scene.sub_scenes[0].entities:
+            body = entity.find_component_by_type(sapien.physx.PhysxRigidStaticComponent)
+            for shape in body.get_collision_shapes() if body is not None else []:
+                if isinstance(shape, sapien.physx.PhysxCollisionShapeBox):
+                    pose = entity.pose * shape.get_local_pose()
+                    boxes.append(
+                        (np.r_[pose.p, pose.q].astype(np.float64), np.asarray(shape.half_size, np.float64))
+                    )
+        return boxes
+
     def episode_meta(self) -> dict[str, Any]:
         assert self.script is not None
         s = self.script

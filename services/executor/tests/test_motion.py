@@ -1,0 +1,69 @@
+"""The one arm planner against the static scene: the env's collision boxes are its obstacles (a TCP pose
+through the table top is refused, and reached once the obstacles are gone), and T4's hiding cover is
+grasped by the pick skill with them in place, which the task's native criterion counts as success."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.sim
+
+
+@pytest.fixture(scope="module")
+def env():
+    from occ4m.eval.episode import make_env
+
+    e = make_env("T4")
+    yield e
+    e.close()
+
+
+class WithoutObstacles:
+    """The same env, reporting an empty static scene."""
+
+    def __init__(self, u) -> None:
+        self._u = u
+
+    def __getattr__(self, name):
+        return getattr(self._u, name)
+
+    def collision_boxes(self):
+        return []
+
+
+def test_a_tcp_pose_through_the_table_top_is_refused_because_of_the_table(env):
+    from occ4m.executor.motion import ArmPlanner, MotionPlanningError, top_down_grasp
+
+    env.reset(seed=0)
+    arm = ArmPlanner(env.unwrapped)
+    assert len(arm.obstacles) == 5  # table A's top and four legs
+    above, through = (top_down_grasp(np.array([-0.1, -0.16, z]), 0.0) for z in (0.05, -0.02))
+    assert len(arm.plan_to_pose(above)) > 1
+    with pytest.raises(MotionPlanningError):
+        arm.plan_to_pose(through)
+    assert len(ArmPlanner(WithoutObstacles(env.unwrapped)).plan_to_pose(through)) > 1
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_pick_skill_grasps_the_hiding_cover_of_T4_and_the_task_counts_it(env, recordings, seed):
+    from occ4m.eval.episode import resume
+    from occ4m.executor.core import Executor
+    from occ4m.memory.tracker import Memory
+    from occ4m.recording import episode_dir, load_episode
+    from occ4m.schemas import Plan, PlanStep, Target
+
+    episode = load_episode(episode_dir(recordings, "T4", seed))
+    resume(env, episode)
+    u = env.unwrapped
+    hiding = episode.meta.ground_truth["transfers"][0]["pick"]
+    assert not bool(u.evaluate()["success"][0])
+    plan = Plan(steps=[PlanStep(skill="pick", target=Target(point=hiding["position"]))])
+    ex = Executor(env, plan, Memory())  # a fixed place: no perception, nothing asked of the memory
+    result = ex.execute()
+    assert result.steps[0].ok and result.success, (result.steps, result.evaluation)
+    assert len(ex.arm.obstacles) == 5
+    assert u.actors[hiding["object"]].pose.p[0, 2].item() > 0.1  # lifted off the table
+    for o in episode.meta.objects:
+        if o.kind == "cover" and o.name != hiding["object"]:
+            assert not bool(u.agent.is_grasping(u.actors[o.name])[0])
