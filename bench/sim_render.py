@@ -17,14 +17,16 @@ from typing import Any
 
 import numpy as np
 
-from occ4m.sim.record import ALL_TASKS, make_env, parse_seeds, parse_tasks, record_episode
+from occ4m.sim.envs.render import read_camera
+from occ4m.sim.record import make_env, parse_seeds, parse_tasks, record_episode
+from occ4m.sim.tasks import TASKS
 
 
 def _shoulder_image(u: Any) -> np.ndarray:
     u.scene.update_render(update_sensors=True, update_human_render_cameras=False)
     cam = u.scene.sensors["shoulder"]
     cam.capture()
-    rgb: np.ndarray = u._read_camera(cam, segmentation=False)[0]
+    rgb: np.ndarray = read_camera(u.scene, cam, segmentation=False)[0]
     return rgb
 
 
@@ -101,7 +103,7 @@ def main() -> None:
         med, build = rec[task]
         print(f"| {task} | {med:.2f} | {build:.1f} |")
     per_task = {t: rec[t][0] for t in tasks}
-    if set(tasks) == set(ALL_TASKS):
+    if set(tasks) == set(TASKS):
         total = sum(50 * per_task[t] + rec[t][1] for t in tasks)
         print(
             f"\n8 conditions x 50 seeds, one process (extrapolated from the medians, env builds included): "

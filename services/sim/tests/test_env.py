@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from occ4m.recording import Episode, load_episode
+from occ4m.sim.record import make_env, record_episode, restore_end_state
 
 pytestmark = pytest.mark.sim
 
@@ -18,8 +19,6 @@ TASKS = ["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"]
 
 @pytest.fixture(scope="module")
 def t1_env() -> Any:
-    from occ4m.sim.record import make_env
-
     env = make_env("T1")
     yield env
     env.close()
@@ -70,6 +69,7 @@ def test_calibration_matches_segmentation(t1_env: Any) -> None:
                 assert cam["segmentation"][px[1], px[0]] == sid, (seed, i, name, px)
 
 
+# torch and mani_skill are imported where used: collecting this module (e.g. for `-m "not sim"`) stays light
 def _hold(u: Any, gripper: float = 1.0) -> Any:
     import torch
 
@@ -114,8 +114,6 @@ def test_restore_and_native_criterion(task: str, recordings: Path, tmp_path: Pat
     moving; the native criterion is false there, true with the objects placed by hand at their goals and
     false when they are off target or held in the air. Recording the same seed again, with an env that has
     been used meanwhile, gives an identical recording."""
-    from occ4m.sim.record import make_env, record_episode, restore_end_state
-
     env = make_env(task)
     try:
         u = env.unwrapped
@@ -129,8 +127,9 @@ def test_restore_and_native_criterion(task: str, recordings: Path, tmp_path: Pat
             got = u.object_poses([o.name for o in ep.meta.objects])
             assert np.allclose(got[:, :3], ep.frames["object_poses"][-1, :, :3], atol=2e-3), "things moved"
             assert not _success(env), "solved before anything was done"
-            e2e = ep.meta.e2e
-            assert e2e == u.script.e2e
+            e2e = ep.meta.e2e  # the task's criterion as recorded
+            assert e2e == u.script.success.as_json()
+            assert e2e["kind"] == type(u.script.success).kind
             if e2e["kind"] == "place":
                 # a little off the exact target, several objects of one target (T6 bins) side by side
                 offsets = [(0.02, -0.01), (-0.03, 0.03), (0.03, 0.035), (-0.03, -0.035)]

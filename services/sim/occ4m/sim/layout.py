@@ -1,8 +1,11 @@
-"""Fixed geometry of the task suite (metres, world frame z up, table surface at z = 0). No simulator import."""
+"""Fixed geometry and timing of the task suite (metres, world frame z up, table surface at z = 0). No
+simulator import."""
 
 from __future__ import annotations
 
 import numpy as np
+
+DT = 0.1  # seconds between the frames of an observation phase
 
 TABLE_HEIGHT = 0.75  # floor at z = -TABLE_HEIGHT
 TABLE_SIZE = (0.80, 1.10)  # x (depth), y (width) of a table top

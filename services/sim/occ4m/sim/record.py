@@ -10,6 +10,7 @@ a comma-separated list. Episodes already complete in DIR are skipped unless ``--
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import sys
 from collections.abc import Iterator
@@ -19,8 +20,11 @@ from typing import Any
 import numpy as np
 
 from occ4m.recording import FRAME_KEYS, VISIBLE_MIN_PX, EpisodeMeta, episode_dir, save_episode
+from occ4m.sim.layout import DT, TABLE_HEIGHT
+from occ4m.sim.tasks import ENV_IDS, TASKS
 
-ALL_TASKS = ["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"]
+# ManiSkill (the `maniskill` extra: gymnasium, torch, tqdm with it) is imported inside the functions that
+# build an env, so that the task and seed parsers here stay light for a host that only reads recordings
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -39,11 +43,11 @@ def parse_seeds(text: str) -> list[int]:
 
 def parse_tasks(text: str) -> list[str]:
     if text.strip().lower() == "all":
-        return list(ALL_TASKS)
+        return list(TASKS)
     tasks = [t.strip() for t in text.split(",") if t.strip()]
-    bad = [t for t in tasks if t not in ALL_TASKS]
+    bad = [t for t in tasks if t not in TASKS]
     if bad:
-        raise SystemExit(f"occ4m record: unknown task(s) {bad}; choose from {ALL_TASKS}")
+        raise SystemExit(f"occ4m record: unknown task(s) {bad}; choose from {TASKS}")
     return tasks
 
 
@@ -57,7 +61,7 @@ def make_env(task: str, lowpoly: bool = True, **kwargs: Any) -> Any:
     """
     import gymnasium as gym
 
-    from occ4m.sim.envs import ENV_IDS
+    import occ4m.sim.envs  # noqa: F401  (registers the task envs)
 
     options: dict[str, Any] = dict(
         obs_mode="rgb+segmentation",
@@ -101,10 +105,6 @@ def restore_end_state(env: Any, seed: int, state: dict[str, Any]) -> None:
 
 def record_episode(env: Any, task: str, seed: int, out: str | Path) -> Path:
     """Run one seed's observation phase and write ``out/<task>_<seed>/``."""
-    from occ4m.sim.envs import ENV_IDS
-    from occ4m.sim.envs.base import DT
-    from occ4m.sim.layout import TABLE_HEIGHT
-
     env.reset(seed=seed)
     u = env.unwrapped
     script = u.script
@@ -202,8 +202,6 @@ def record_many(
             for job in todo:
                 yield _record_job(job)
         else:
-            import multiprocessing as mp
-
             ctx = mp.get_context("spawn")
             with ctx.Pool(jobs) as pool:
                 # chunks of one task keep each worker's env

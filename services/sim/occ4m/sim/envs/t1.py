@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from mani_skill.utils.registration import register_env
 
-from occ4m.sim.envs.base import BaseTaskEnv, ObjSpec, Script, Timeline, cube, rounded, sample_positions
+from occ4m.sim.envs.base import BaseTaskEnv
+from occ4m.sim.envs.objects import ObjSpec, cube
+from occ4m.sim.envs.script import Script, Timeline, planar, rounded, sample_positions
+from occ4m.sim.envs.success import Placed, PlaceTarget
 from occ4m.sim.layout import CUBE_HALF, HOME_BASE, in_view
 
 DISTRACTORS = ["blue", "yellow", "magenta", "cyan", "orange"]
@@ -82,12 +83,5 @@ class T1Env(BaseTaskEnv):
             "identities": {},
             "frame_constraints": {"pick_frame": None, "place_frame": self.place_frame},
         }
-        e2e = {
-            "kind": "place",
-            "items": [{"object": "red_cube", "target": rounded(green[:2]), "radius": self.radius}],
-            "max_z": CUBE_HALF + 0.01,
-        }
-        return tl.script(GOAL, gt, e2e)
-
-    def _extra(self) -> dict[str, Any]:
-        return {}
+        success = Placed((PlaceTarget("red_cube", planar(green), self.radius),))
+        return tl.script(GOAL, gt, success)

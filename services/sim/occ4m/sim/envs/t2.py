@@ -5,16 +5,10 @@ from __future__ import annotations
 import numpy as np
 from mani_skill.utils.registration import register_env
 
-from occ4m.sim.envs.base import (
-    BaseTaskEnv,
-    ObjSpec,
-    Script,
-    Timeline,
-    cube,
-    marker,
-    rounded,
-    sample_positions,
-)
+from occ4m.sim.envs.base import BaseTaskEnv
+from occ4m.sim.envs.objects import ObjSpec, cube, marker
+from occ4m.sim.envs.script import Script, Timeline, planar, rounded, sample_positions
+from occ4m.sim.envs.success import Placed, PlaceTarget
 from occ4m.sim.layout import CUBE_HALF, HOME_BASE, in_view
 
 MARKER_COLORS = ["yellow", "magenta", "cyan", "orange", "green"]
@@ -86,12 +80,7 @@ class T2Env(BaseTaskEnv):
             "identities": {"first_marker": names[2], "second_marker": names[3], "third_marker": names[4]},
             "frame_constraints": {"pick_frame": None, "place_frame": None},
         }
-        e2e = {
-            "kind": "place",
-            "items": [
-                {"object": "blue_cube", "target": rounded(xy[2]), "radius": 0.12},
-                {"object": "red_cube", "target": rounded(xy[3]), "radius": 0.12},
-            ],
-            "max_z": CUBE_HALF + 0.01,
-        }
-        return tl.script(GOAL, gt, e2e)
+        success = Placed(
+            (PlaceTarget("blue_cube", planar(xy[2]), 0.12), PlaceTarget("red_cube", planar(xy[3]), 0.12))
+        )
+        return tl.script(GOAL, gt, success)

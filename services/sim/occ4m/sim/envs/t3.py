@@ -6,7 +6,10 @@ from __future__ import annotations
 import numpy as np
 from mani_skill.utils.registration import register_env
 
-from occ4m.sim.envs.base import BaseTaskEnv, ObjSpec, Script, Timeline, cube, lerp, rounded, sample_positions
+from occ4m.sim.envs.base import BaseTaskEnv
+from occ4m.sim.envs.objects import ObjSpec, cube
+from occ4m.sim.envs.script import Script, Timeline, lerp, planar, rounded, sample_positions
+from occ4m.sim.envs.success import Placed, PlaceTarget
 from occ4m.sim.layout import CUBE_HALF, HOME_BASE, in_view
 
 COLORS = ["red", "green", "blue", "yellow", "magenta", "cyan", "orange"]
@@ -96,9 +99,5 @@ class T3Env(BaseTaskEnv):
             "identities": {"movers": [names[i] for i in order], "pick": second},
             "frame_constraints": {"pick_frame": None, "place_frame": None},
         }
-        e2e = {
-            "kind": "place",
-            "items": [{"object": second, "target": rounded(pre_motion[first][:2]), "radius": 0.08}],
-            "max_z": CUBE_HALF + 0.01,
-        }
-        return tl.script(GOAL, gt, e2e)
+        success = Placed((PlaceTarget(second, planar(pre_motion[first]), 0.08),))
+        return tl.script(GOAL, gt, success)

@@ -6,18 +6,10 @@ from __future__ import annotations
 import numpy as np
 from mani_skill.utils.registration import register_env
 
-from occ4m.sim.envs.base import (
-    COVER_HEIGHT,
-    BaseTaskEnv,
-    ObjSpec,
-    Script,
-    Timeline,
-    cover,
-    cube,
-    lerp,
-    rounded,
-    sample_positions,
-)
+from occ4m.sim.envs.base import BaseTaskEnv
+from occ4m.sim.envs.objects import COVER_HEIGHT, ObjSpec, cover, cube
+from occ4m.sim.envs.script import Script, Timeline, lerp, rounded, sample_positions
+from occ4m.sim.envs.success import Grasped
 from occ4m.sim.layout import CUBE_HALF, HOME_BASE, in_view
 
 OTHER = ["green", "blue", "yellow", "magenta", "cyan", "orange"]
@@ -139,5 +131,6 @@ class T4Env(BaseTaskEnv):
             },
             "frame_constraints": {"pick_frame": "final", "place_frame": None},
         }
-        e2e = {"kind": "grasp", "object": target}
-        return tl.script(GOAL, gt, e2e, permutation={c: rounded(cover_pos[c][:2]) for c in covers})
+        return tl.script(
+            GOAL, gt, Grasped(target), permutation={c: rounded(cover_pos[c][:2]) for c in covers}
+        )

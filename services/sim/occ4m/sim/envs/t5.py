@@ -3,20 +3,15 @@ query-colour cube from table B at the remembered location of the query-colour si
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 from mani_skill.utils.registration import register_env
 
-from occ4m.sim.envs.base import (
-    BaseTaskEnv,
-    ObjSpec,
-    Script,
-    Timeline,
-    cube,
-    lerp,
-    rounded,
-    sample_positions,
-    sign,
-)
+from occ4m.sim.envs.base import BaseTaskEnv
+from occ4m.sim.envs.objects import ObjSpec, cube, sign
+from occ4m.sim.envs.script import Script, Timeline, lerp, planar, rounded, sample_positions
+from occ4m.sim.envs.success import Placed, PlaceTarget
 from occ4m.sim.layout import CUBE_HALF, HOME_BASE, TABLE_B_OFFSET_Y, in_view
 
 COLORS = ["red", "green", "blue", "yellow", "magenta"]
@@ -41,7 +36,10 @@ class T5Env(BaseTaskEnv):
     """
 
     task_name = "T5"
-    with_table_b = True
+    tables: ClassVar[dict[str, tuple[float, float]]] = {
+        "table_a": (0.0, 0.0),
+        "table_b": (0.0, TABLE_B_OFFSET_Y),
+    }
 
     def object_specs(self) -> list[ObjSpec]:
         return [sign(c) for c in COLORS] + [cube(c) for c in COLORS]
@@ -98,12 +96,8 @@ class T5Env(BaseTaskEnv):
             "identities": {"query_color": query, "pick": qc, "sign": qs},
             "frame_constraints": {"pick_frame": None, "place_frame": last_seen},
         }
-        e2e = {
-            "kind": "place",
-            "items": [{"object": qc, "target": rounded(sign_pos[:2]), "radius": 0.12}],
-            "max_z": CUBE_HALF + 0.01,
-        }
+        success = Placed((PlaceTarget(qc, planar(sign_pos), 0.12),))
         goal = f"Take the {query} cube from table B and place it where the {query} sign was on table A."
-        return tl.script(
-            goal, gt, e2e, tables={"table_a": [0.0, 0.0, 0.0], "table_b": [0.0, TABLE_B_OFFSET_Y, 0.0]}
-        )
+        # the goal names both tables: episode.json says where they are
+        tables = {name: [x, y, 0.0] for name, (x, y) in self.tables.items()}
+        return tl.script(goal, gt, success, tables=tables)

@@ -8,7 +8,10 @@ from typing import ClassVar
 import numpy as np
 from mani_skill.utils.registration import register_env
 
-from occ4m.sim.envs.base import BaseTaskEnv, ObjSpec, Script, Timeline, cube, rounded, sample_positions
+from occ4m.sim.envs.base import BaseTaskEnv
+from occ4m.sim.envs.objects import ObjSpec, cube
+from occ4m.sim.envs.script import Script, Timeline, rounded, sample_positions
+from occ4m.sim.envs.success import Placed, PlaceTarget
 from occ4m.sim.layout import CUBE_HALF, HOME_BASE, in_view
 
 N_CUBES = 4
@@ -92,12 +95,7 @@ class T6Env(BaseTaskEnv):
             "frame_constraints": {"pick_frame": None, "place_frame": None},
             "scored": "pick",
         }
-        e2e = {
-            "kind": "place",
-            "items": [
-                {"object": blues[k], "target": list(self.bins[bin_of[colors[k]]]), "radius": 0.12}
-                for k in range(N_CUBES)
-            ],
-            "max_z": CUBE_HALF + 0.01,
-        }
-        return tl.script(GOAL, gt, e2e, bins={"red": "bin_left", "green": "bin_right"})
+        success = Placed(
+            tuple(PlaceTarget(blues[k], self.bins[bin_of[colors[k]]], 0.12) for k in range(N_CUBES))
+        )
+        return tl.script(GOAL, gt, success, bins={"red": "bin_left", "green": "bin_right"})
