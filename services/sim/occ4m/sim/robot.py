@@ -26,6 +26,7 @@ ensure_vulkan()
 
 import numpy as np  # noqa: E402
 import sapien  # noqa: E402
+import torch  # noqa: E402
 from mani_skill import PACKAGE_ASSET_DIR  # noqa: E402
 from mani_skill.agents.base_agent import BaseAgent, Keyframe  # noqa: E402
 from mani_skill.agents.controllers import (  # noqa: E402
@@ -35,7 +36,7 @@ from mani_skill.agents.controllers import (  # noqa: E402
 )
 from mani_skill.agents.registration import register_agent  # noqa: E402
 from mani_skill.sensors.camera import CameraConfig  # noqa: E402
-from mani_skill.utils import sapien_utils  # noqa: E402
+from mani_skill.utils import common, sapien_utils  # noqa: E402
 
 from occ4m.sim.layout import (  # noqa: E402
     ARM_MOUNT,
@@ -197,9 +198,6 @@ class _MobilePandaBase(BaseAgent):
         arm = PDJointPosControllerConfig(
             self.arm_joint_names, None, None, stiff, damp, force, normalize_action=False
         )
-        arm_delta = PDJointPosControllerConfig(
-            self.arm_joint_names, -0.1, 0.1, stiff, damp, force, use_delta=True
-        )
         gripper = PDJointPosMimicControllerConfig(
             self.gripper_joint_names,
             lower=-0.01,
@@ -212,25 +210,17 @@ class _MobilePandaBase(BaseAgent):
         base = PDJointPosControllerConfig(
             self.base_joint_names, None, None, 1e5, 1e4, 1e4, normalize_action=False
         )
-        return deepcopy_dict(
-            dict(
-                pd_joint_pos=dict(base=base, arm=arm, gripper=gripper),
-                pd_joint_delta_pos=dict(base=base, arm=arm_delta, gripper=gripper),
-            )
-        )
+        # one control mode: absolute base and arm joint targets (occ4m.sim.record.make_env)
+        return deepcopy_dict(dict(pd_joint_pos=dict(base=base, arm=arm, gripper=gripper)))
 
     def _after_init(self) -> None:
         links = self.robot.get_links()
         self.finger1_link = sapien_utils.get_obj_by_name(links, "panda_leftfinger")
         self.finger2_link = sapien_utils.get_obj_by_name(links, "panda_rightfinger")
         self.tcp = sapien_utils.get_obj_by_name(links, self.ee_link_name)
-        self.base_link = sapien_utils.get_obj_by_name(links, "mobile_base")
 
     def is_grasping(self, object: Any = None, min_force: float = 0.5, max_angle: float = 85) -> Any:
         """As ManiSkill's Panda: both fingers push on the object from opposite sides."""
-        import torch
-        from mani_skill.utils import common
-
         lf = self.scene.get_pairwise_contact_forces(self.finger1_link, object)
         rf = self.scene.get_pairwise_contact_forces(self.finger2_link, object)
         ldir = self.finger1_link.pose.to_transformation_matrix()[..., :3, 1]
