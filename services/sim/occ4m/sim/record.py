@@ -10,6 +10,7 @@ a comma-separated list. Episodes already complete in DIR are skipped unless ``--
 from __future__ import annotations
 
 import argparse
+import hashlib
 import multiprocessing as mp
 import os
 import sys
@@ -19,12 +20,32 @@ from typing import Any
 
 import numpy as np
 
+import occ4m.recording
 from occ4m.recording import FRAME_KEYS, VISIBLE_MIN_PX, EpisodeMeta, episode_dir, save_episode
 from occ4m.sim.layout import DT, TABLE_HEIGHT
 from occ4m.sim.tasks import ENV_IDS, TASKS
 
 # ManiSkill (the `maniskill` extra: gymnasium, torch, tqdm with it) is imported inside the functions that
 # build an env, so that the task and seed parsers here stay light for a host that only reads recordings
+
+
+#: this package's modules (paths relative to it) that take no part in recording: editing them keeps
+#: recordings valid
+NOT_RECORDED = frozenset({"__init__.py", "oracle.py", "service.py"})
+
+
+def source_hash() -> str:
+    """16 hex digits over the code a recording depends on: this package's modules but NOT_RECORDED, and the
+    recording format (``occ4m.recording``). A cache of recordings keyed by it is not read by other code."""
+    root = Path(__file__).resolve().parent
+    files = [(p.relative_to(root).as_posix(), p) for p in sorted(root.rglob("*.py"))]
+    files.append(("occ4m/recording.py", Path(occ4m.recording.__file__)))
+    h = hashlib.sha256()
+    for name, path in files:
+        if name not in NOT_RECORDED:
+            h.update(name.encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -56,8 +77,7 @@ def make_env(task: str, lowpoly: bool = True, **kwargs: Any) -> Any:
     ``gym.make`` over these defaults (e.g. ``render_mode="rgb_array"`` for the overview camera).
 
     Control mode ``pd_joint_pos``: an action is 11 numbers, the absolute base joint targets (x, y, yaw in the
-    world frame), the seven Panda arm joint targets, and the gripper in [-1, 1] (1 open, -1 closed);
-    see ``occ4m.sim.motion`` for holding still and for mplib motion planning.
+    world frame), the seven Panda arm joint targets, and the gripper in [-1, 1] (1 open, -1 closed).
     """
     import gymnasium as gym
 
