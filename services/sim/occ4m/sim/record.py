@@ -262,7 +262,3 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"recorded {len(paths)} episodes in {args.out}")
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
