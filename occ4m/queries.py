@@ -23,6 +23,9 @@ from typing import Any, Literal
 
 from occ4m.schemas import MemorySnapshot, ObjectRecord
 
+#: Named fixed places of a scene (tables, bins): name -> [x, y, z], world frame.
+Places = Mapping[str, Sequence[float]]
+
 #: Words folded to one spelling on both sides of a match (goal phrases and memory labels).
 SYNONYMS: dict[str, str] = {
     "gray": "grey",

@@ -4,6 +4,7 @@ that speaks each REST protocol (Gemini generateContent, OpenAI chat/completions)
 from __future__ import annotations
 
 import json
+import socket
 from typing import Any
 
 import pytest
@@ -119,8 +120,6 @@ def test_gemini_retry_option(scenes: Any, model_server: Any, bodies: Any, steps_
 
 
 def test_unreachable_server_is_a_backend_error(scenes: Any, model_server: Any) -> None:
-    import socket
-
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -217,5 +216,7 @@ def test_openai_bad_answers_are_planning_failures(
 
 def test_unknown_backend(scenes: Any) -> None:
     snapshot, _ = scenes.t1()
-    with pytest.raises(PlanningError, match="rules, gemini, openai"):
+    with pytest.raises(
+        PlanningError, match="unknown planner backend 'claude'; choose one of gemini, openai, rules"
+    ):
         plan(GOAL, snapshot, "claude")

@@ -20,9 +20,11 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from occ4m.planner.config import BACKENDS, PlannerConfig
+from occ4m.planner.config import PlannerConfig
 from occ4m.planner.core import plan
 from occ4m.planner.errors import PlanningError
+from occ4m.planner.llm import MODELS
+from occ4m.planner.registry import BACKENDS
 from occ4m.recording import episode_places
 from occ4m.schemas import MemorySnapshot
 
@@ -35,7 +37,9 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="occ4m plan", description="goal + MemorySnapshot JSON -> Plan JSON")
     p.add_argument("goal", help="the goal text")
     p.add_argument("snapshot", help="MemorySnapshot JSON file ('-' reads stdin)")
-    p.add_argument("--backend", choices=BACKENDS, default=None, help="planner backend (default: rules)")
+    p.add_argument(
+        "--backend", choices=sorted(BACKENDS), default=None, help="planner backend (default: rules)"
+    )
     p.add_argument("--places", type=Path, help="JSON file of named places: {name: [x, y, z]}")
     p.add_argument(
         "--episode", type=Path, help="a recorded episode folder: use its tables and bins as places"
@@ -104,9 +108,9 @@ def _config(args: argparse.Namespace) -> PlannerConfig:
     cfg = cfg.model_copy(update=update)
     model_update = {k: v for k, v in (("model", args.model), ("base_url", args.base_url)) if v is not None}
     if model_update:
-        if cfg.backend == "rules":
-            raise InputError("--model and --base-url apply to --backend gemini or openai")
-        section = getattr(cfg, cfg.backend)
+        if cfg.backend not in MODELS:
+            raise InputError(f"--model and --base-url apply to --backend {' or '.join(sorted(MODELS))}")
+        section = getattr(cfg, cfg.backend)  # a model backend's settings: the PlannerConfig field of its name
         setattr(cfg, cfg.backend, section.model_copy(update=model_update))
     return PlannerConfig.model_validate(cfg.model_dump())
 

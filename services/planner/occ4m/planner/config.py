@@ -8,33 +8,47 @@ JSON config files (`occ4m plan --config CFG.json`) use the same field names and 
 from __future__ import annotations
 
 import os
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-Backend = Literal["rules", "gemini", "openai"]
-BACKENDS: tuple[str, ...] = ("rules", "gemini", "openai")
+from occ4m.planner.registry import BACKENDS, backend_names
 
 _CONFIG = ConfigDict(extra="forbid")
 
 
-class GeminiConfig(BaseModel):
-    """google-genai client settings. The key comes from `api_key`, else $GEMINI_API_KEY, else
-    $GOOGLE_API_KEY; `base_url` (else $OCC4M_GEMINI_BASE_URL) points the client at another endpoint."""
+def _registered(name: str) -> str:
+    if name not in BACKENDS:
+        raise ValueError(f"unknown planner backend {name!r}; choose one of {backend_names()}")
+    return name
+
+
+#: A registered backend's name (`occ4m.planner.registry`).
+BackendName = Annotated[str, AfterValidator(_registered)]
+
+
+class _ModelConfig(BaseModel):
+    """What every model client takes besides its model, endpoint and key."""
 
     model_config = _CONFIG
 
-    model: str = Field(default_factory=lambda: os.environ.get("OCC4M_GEMINI_MODEL", "gemini-2.5-flash"))
     api_key: str | None = None
-    base_url: str | None = Field(default_factory=lambda: os.environ.get("OCC4M_GEMINI_BASE_URL") or None)
     timeout_s: float = Field(120.0, gt=0)
     temperature: float = Field(0.0, ge=0)
+
+
+class GeminiConfig(_ModelConfig):
+    """google-genai client settings. The key comes from `api_key`, else $GEMINI_API_KEY, else
+    $GOOGLE_API_KEY; `base_url` (else $OCC4M_GEMINI_BASE_URL) points the client at another endpoint."""
+
+    model: str = Field(default_factory=lambda: os.environ.get("OCC4M_GEMINI_MODEL", "gemini-2.5-flash"))
+    base_url: str | None = Field(default_factory=lambda: os.environ.get("OCC4M_GEMINI_BASE_URL") or None)
 
     def key(self) -> str | None:
         return self.api_key or os.environ.get("GEMINI_API_KEY") or os.environ.get("GOOGLE_API_KEY")
 
 
-class OpenAIConfig(BaseModel):
+class OpenAIConfig(_ModelConfig):
     """openai client settings for any OpenAI-compatible server (OpenAI, Ollama, vLLM, llama.cpp server).
 
     `base_url` else $OPENAI_BASE_URL (e.g. http://localhost:11434/v1 for Ollama); key from `api_key`, else
@@ -42,13 +56,8 @@ class OpenAIConfig(BaseModel):
     `response_format` picks how JSON is requested: a JSON Schema (structured output), plain JSON mode, or
     nothing (the answer is still validated)."""
 
-    model_config = _CONFIG
-
     model: str = Field(default_factory=lambda: os.environ.get("OCC4M_OPENAI_MODEL", "gpt-4o-mini"))
-    api_key: str | None = None
     base_url: str | None = Field(default_factory=lambda: os.environ.get("OPENAI_BASE_URL") or None)
-    timeout_s: float = Field(120.0, gt=0)
-    temperature: float = Field(0.0, ge=0)
     response_format: Literal["json_schema", "json_object", "none"] = "json_schema"
 
     def key(self) -> str | None:
@@ -60,7 +69,7 @@ class PlannerConfig(BaseModel):
 
     model_config = _CONFIG
 
-    backend: Backend = "rules"
+    backend: BackendName = "rules"
     gemini: GeminiConfig = Field(default_factory=GeminiConfig)
     openai: OpenAIConfig = Field(default_factory=OpenAIConfig)
     retries: int = Field(

@@ -1,6 +1,10 @@
 """Model backends: one request, one text answer. `GeminiModel` speaks the Gemini API through google-genai,
 `OpenAIModel` the chat-completions API through the openai client (any OpenAI-compatible server).
 
+A model class registers itself with `@register_model("name")`: `make_model("name", config)` builds it (the
+FrameSamp baseline talks to it directly) and it is the planner backend "name" (`plan_with_model`: the goal
+and the memory JSON in one prompt, the answer validated as a Plan).
+
 Both SDKs are optional extras (`pip install occ4m-planner[gemini]` / `[openai]`), imported on first use.
 Every failure (missing SDK or key, HTTP error, refusal, empty answer) is a `BackendError`.
 """
@@ -8,14 +12,19 @@ Every failure (missing SDK or key, HTTP error, refusal, empty answer) is a `Back
 from __future__ import annotations
 
 import base64
+import importlib
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, Self, TypeVar
 
-from occ4m.planner.config import GeminiConfig, OpenAIConfig
-from occ4m.planner.errors import BackendError
+from occ4m.planner.config import GeminiConfig, OpenAIConfig, PlannerConfig
+from occ4m.planner.errors import BackendError, PlanningError
+from occ4m.planner.prompt import PLAN_RESPONSE_SCHEMA, SYSTEM_PROMPT, user_prompt, validate_plan
+from occ4m.planner.registry import register_backend
+from occ4m.queries import Places
+from occ4m.schemas import MemorySnapshot, Plan
 
 
 @dataclass(frozen=True)
@@ -37,43 +46,130 @@ class ChatModel(Protocol):
     def generate(self, system: str, parts: Sequence[Part], schema: dict[str, Any] | None = None) -> str: ...
 
 
-def _require(module: str, extra: str) -> Any:
+class ModelClass(Protocol):
+    """A ChatModel class that `register_model` can build from a PlannerConfig."""
+
+    def from_config(self, config: PlannerConfig) -> ChatModel: ...
+
+
+M = TypeVar("M", bound=ModelClass)
+
+#: name -> how to build that model from a PlannerConfig; each is also a planner backend of the same name.
+MODELS: dict[str, Callable[[PlannerConfig], ChatModel]] = {}
+
+
+def register_model(name: str) -> Callable[[M], M]:
+    """Class decorator: the ChatModel `name`, built by its `from_config`, and the planner backend `name`."""
+
+    def add(cls: M) -> M:
+        @register_backend(name)
+        def backend(
+            goal: str, snapshot: MemorySnapshot, *, places: Places | None, config: PlannerConfig
+        ) -> Plan:
+            return plan_with_model(goal, snapshot, cls.from_config(config), places=places, config=config)
+
+        MODELS[name] = cls.from_config
+        return cls
+
+    return add
+
+
+def make_model(name: str, config: PlannerConfig | None = None) -> ChatModel:
+    """The registered model `name`, with its section of `config` (default: `PlannerConfig()`)."""
+    factory = MODELS.get(name)
+    if factory is None:
+        raise BackendError(f"no model backend {name!r}; the model backends are {', '.join(sorted(MODELS))}")
+    return factory(config or PlannerConfig())
+
+
+def plan_with_model(
+    goal: str,
+    snapshot: MemorySnapshot,
+    model: ChatModel,
+    *,
+    places: Places | None = None,
+    config: PlannerConfig | None = None,
+) -> Plan:
+    """One prompt (goal, memory JSON, places) to `model`; its answer validated as a Plan whose points are
+    copied from memory or the places. `config.retries` re-asks after a malformed answer."""
+    cfg = config or PlannerConfig()
+    if not goal or not goal.strip():
+        raise PlanningError("the goal is empty")
+    prompt = user_prompt(goal, snapshot, places)
+    failure: PlanningError | None = None
+    for _ in range(cfg.retries + 1):
+        try:
+            text = model.generate(SYSTEM_PROMPT, [prompt], PLAN_RESPONSE_SCHEMA)
+            data = parse_json(text, model.name)
+            return validate_plan(
+                data,
+                snapshot,
+                who=model.name,
+                goal=goal,
+                places=places,
+                copy_tolerance_m=cfg.copy_tolerance_m,
+            )
+        except PlanningError as exc:
+            failure = exc
+    assert failure is not None
+    if cfg.retries:
+        raise BackendError(f"{failure} (after {cfg.retries + 1} attempts)") from failure
+    raise failure
+
+
+def _sdk(module: str, extra: str) -> Any:
+    """An SDK module, imported on first use: google-genai and openai are optional heavy dependencies that
+    only a host running that backend installs."""
     try:
-        return __import__(module, fromlist=["_"])
+        return importlib.import_module(module)
     except ImportError:
         raise BackendError(
             f"the {extra} backend needs its SDK: pip install 'occ4m-planner[{extra}]'"
         ) from None
 
 
-class GeminiModel:
+class _ClientModel:
+    """A ChatModel over an SDK client made on first use (`_connect`)."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self._client: Any = None
+
+    def _connect(self) -> Any:
+        raise NotImplementedError
+
+    def _get_client(self) -> Any:
+        if self._client is None:
+            self._client = self._connect()
+        return self._client
+
+
+@register_model("gemini")
+class GeminiModel(_ClientModel):
     """Gemini through google-genai: `generateContent` with a JSON response schema (structured output)."""
 
     def __init__(self, config: GeminiConfig | None = None) -> None:
         self.config = config or GeminiConfig()
-        self.name = f"gemini:{self.config.model}"
-        self._client: Any = None
+        super().__init__(f"gemini:{self.config.model}")
 
-    def _get_client(self) -> Any:
-        if self._client is None:
-            genai = _require("google.genai", "gemini")
-            types = _require("google.genai.types", "gemini")
-            key = self.config.key()
-            if not key:
-                raise BackendError(
-                    "the gemini backend needs an API key: set GEMINI_API_KEY (or GOOGLE_API_KEY)"
-                )
-            options = types.HttpOptions(
-                base_url=self.config.base_url, timeout=int(self.config.timeout_s * 1000)
-            )
-            # vertexai=False: the Gemini API, whatever GOOGLE_GENAI_USE_VERTEXAI says
-            self._client = genai.Client(vertexai=False, api_key=key, http_options=options)
-        return self._client
+    @classmethod
+    def from_config(cls, config: PlannerConfig) -> Self:
+        return cls(config.gemini)
+
+    def _connect(self) -> Any:
+        genai = _sdk("google.genai", "gemini")
+        types = _sdk("google.genai.types", "gemini")
+        key = self.config.key()
+        if not key:
+            raise BackendError("the gemini backend needs an API key: set GEMINI_API_KEY (or GOOGLE_API_KEY)")
+        options = types.HttpOptions(base_url=self.config.base_url, timeout=int(self.config.timeout_s * 1000))
+        # vertexai=False: the Gemini API, whatever GOOGLE_GENAI_USE_VERTEXAI says
+        return genai.Client(vertexai=False, api_key=key, http_options=options)
 
     def generate(self, system: str, parts: Sequence[Part], schema: dict[str, Any] | None = None) -> str:
         client = self._get_client()
-        types = _require("google.genai.types", "gemini")
-        errors = _require("google.genai.errors", "gemini")
+        types = _sdk("google.genai.types", "gemini")
+        errors = _sdk("google.genai.errors", "gemini")
         contents = [
             types.Part.from_bytes(data=p.data, mime_type=p.mime_type)
             if isinstance(p, Image)
@@ -120,33 +216,35 @@ def _finish_reason(response: Any) -> str:
         return str(getattr(feedback, "block_reason", None) or "no candidates")
 
 
-class OpenAIModel:
+@register_model("openai")
+class OpenAIModel(_ClientModel):
     """Any OpenAI-compatible server through the openai client: POST {base_url}/chat/completions."""
 
     def __init__(self, config: OpenAIConfig | None = None) -> None:
         self.config = config or OpenAIConfig()
-        self.name = f"openai:{self.config.model}"
-        self._client: Any = None
+        super().__init__(f"openai:{self.config.model}")
 
-    def _get_client(self) -> Any:
-        if self._client is None:
-            openai = _require("openai", "openai")
-            key = self.config.key()
-            if not key and not self.config.base_url:
-                raise BackendError(
-                    "the openai backend needs OPENAI_API_KEY, or OPENAI_BASE_URL for a local server"
-                )
-            self._client = openai.OpenAI(
-                api_key=key or "unused",  # local servers (Ollama, vLLM, llama.cpp) accept any key
-                base_url=self.config.base_url,
-                timeout=self.config.timeout_s,
-                max_retries=0,
+    @classmethod
+    def from_config(cls, config: PlannerConfig) -> Self:
+        return cls(config.openai)
+
+    def _connect(self) -> Any:
+        openai = _sdk("openai", "openai")
+        key = self.config.key()
+        if not key and not self.config.base_url:
+            raise BackendError(
+                "the openai backend needs OPENAI_API_KEY, or OPENAI_BASE_URL for a local server"
             )
-        return self._client
+        return openai.OpenAI(
+            api_key=key or "unused",  # local servers (Ollama, vLLM, llama.cpp) accept any key
+            base_url=self.config.base_url,
+            timeout=self.config.timeout_s,
+            max_retries=0,
+        )
 
     def generate(self, system: str, parts: Sequence[Part], schema: dict[str, Any] | None = None) -> str:
         client = self._get_client()
-        openai = _require("openai", "openai")
+        openai = _sdk("openai", "openai")
         content: list[dict[str, Any]] = []
         for p in parts:
             if isinstance(p, Image):
@@ -189,16 +287,6 @@ class OpenAIModel:
                 f"openai {self.config.model} returned an empty answer (finish reason: {choices[0].finish_reason})"
             )
         return str(text)
-
-
-def make_model(
-    backend: str, gemini: GeminiConfig | None = None, openai: OpenAIConfig | None = None
-) -> ChatModel:
-    if backend == "gemini":
-        return GeminiModel(gemini)
-    if backend == "openai":
-        return OpenAIModel(openai)
-    raise BackendError(f"no model backend {backend!r}; the model backends are 'gemini' and 'openai'")
 
 
 _FENCE = re.compile(r"^\s*```(?:json)?\s*(.*?)\s*```\s*$", re.DOTALL)

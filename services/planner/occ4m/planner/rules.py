@@ -22,11 +22,13 @@ memory or from the given places (`{"point"}`: a fixed historical place). Nothing
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from occ4m import queries as q
+from occ4m.planner.config import PlannerConfig
 from occ4m.planner.errors import GoalNotUnderstood, MemoryQueryError, PlanningError
+from occ4m.planner.registry import register_backend
 from occ4m.schemas import MemorySnapshot, ObjectRecord, Plan, PlanStep, Target
 
 DEFAULT_PLACES = q.DEFAULT_TABLES
@@ -529,15 +531,19 @@ def _bin_for(
 # -- entry point ------------------------------------------------------------------------------------------
 
 
+@register_backend("rules")
 def plan_rules(
     goal: str,
     snapshot: MemorySnapshot,
-    places: Mapping[str, Sequence[float]] | None = None,
-    navigate: bool | None = None,
+    *,
+    places: q.Places | None = None,
+    config: PlannerConfig | None = None,
 ) -> Plan:
     """Compile the goal into memory queries and answer them. `places` names fixed task geometry (tables,
-    bins: name -> [x, y, z]); `navigate` forces base motion before every pick and place (default: only
-    when the goal names tables)."""
+    bins: name -> [x, y, z]); `config.navigate` forces base motion before every pick and place (default:
+    only when the goal names tables)."""
+    cfg = config or PlannerConfig()
+    navigate = cfg.navigate
     if not goal or not goal.strip():
         raise _not_understood(goal, "it is empty")
     text = goal.lower().replace("’", "'")

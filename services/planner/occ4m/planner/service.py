@@ -27,7 +27,7 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from occ4m import transport
-from occ4m.planner.config import Backend, PlannerConfig
+from occ4m.planner.config import BackendName, PlannerConfig
 from occ4m.planner.core import plan
 from occ4m.planner.errors import PlanningError
 from occ4m.schemas import MemorySnapshot
@@ -45,7 +45,7 @@ class PlanRequest(BaseModel):
     goal: str = Field(min_length=1, max_length=4000)
     snapshot: MemorySnapshot | None = None
     places: dict[str, Vec3] | None = None
-    backend: Backend | None = None
+    backend: BackendName | None = None
 
 
 class PlannerService:
