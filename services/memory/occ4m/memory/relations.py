@@ -7,28 +7,12 @@ number of tracks; the per-event Python work happens only when an event actually 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
-
 import numpy as np
 
+from occ4m.memory.table import MotionRecord, TrackTable
 from occ4m.schemas import MemoryConfig
 
-if TYPE_CHECKING:
-    from occ4m.memory.table import TrackTable
-
 IntArray = np.ndarray
-
-
-@dataclass
-class MotionRecord:
-    """A motion event: onset time, the rest pose before it, and — once it has ended — its final pose and
-    end time. While it lasts its current pose is the track's position."""
-
-    start: float
-    pre_motion_position: tuple[float, float, float]
-    position: tuple[float, float, float] | None = None
-    end: float | None = None
 
 
 def observe_motion(

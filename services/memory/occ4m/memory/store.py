@@ -12,6 +12,7 @@ every accepted frame with an `Update`, outside the lock, in the order frames wer
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -150,8 +151,6 @@ class MemoryStore:
         """One ObjectRecord as JSON, or None for an unknown id."""
         with self._lock:
             if self._objects is None:
-                import json
-
                 data = json.loads(self._json)
                 self._objects = {
                     o["id"]: json.dumps(o, separators=(",", ":")).encode() for o in data["objects"]

@@ -2,13 +2,24 @@
 
 from __future__ import annotations
 
-import numpy as np
+from dataclasses import dataclass
 
-from occ4m.memory.relations import MotionRecord
+import numpy as np
 
 VISIBLE, MISSING, OUT_OF_VIEW = 0, 1, 2
 STATE_NAMES = ("visible", "missing", "out_of_view")
 NO_COVER = -1
+
+
+@dataclass
+class MotionRecord:
+    """A motion event: onset time, the rest pose before it, and — once it has ended — its final pose and
+    end time. While it lasts its current pose is the track's position."""
+
+    start: float
+    pre_motion_position: tuple[float, float, float]
+    position: tuple[float, float, float] | None = None
+    end: float | None = None
 
 
 class TrackTable:

@@ -30,12 +30,15 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
+import cv2
 import numpy as np
 from fastapi import APIRouter, FastAPI, HTTPException, Request
 from fastapi.responses import RedirectResponse, Response, StreamingResponse
 from pydantic import TypeAdapter, ValidationError
 
+from occ4m.memory.store import MemoryStore, Update
 from occ4m.memory.stream import explain
 from occ4m.memory.viewer_replay import ReplayError, ReplayLibrary
 from occ4m.schemas import CameraFrame, Cue, MemoryEvent, MemorySnapshot, Plan
@@ -70,8 +73,6 @@ def _json(obj: Any) -> bytes:
 
 def encode_png(rgb: np.ndarray) -> bytes:
     """PNG bytes of an RGB uint8 image [H, W, 3]."""
-    import cv2
-
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"expected an RGB uint8 image [H, W, 3], got {rgb.dtype} {rgb.shape}")
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]))
@@ -453,8 +454,6 @@ def viewer_router(hub: ViewerHub, library: ReplayLibrary | None = None) -> APIRo
 
 
 def _quote(name: str) -> str:
-    from urllib.parse import quote
-
     return quote(name, safe="")
 
 
@@ -465,11 +464,11 @@ def replay_roots_from_env(env: Mapping[str, str] | None = None) -> list[Path]:
     return [Path(p.strip()) for p in text.replace(os.pathsep, ",").split(",") if p.strip()]
 
 
-def attach_store(hub: ViewerHub, store: Any) -> None:
-    """Feed the hub from a `MemoryStore` (occ4m.memory.store): every accepted frame's snapshot and
-    events through `on_update`, a cleared view through `on_reset`."""
+def attach_store(hub: ViewerHub, store: MemoryStore) -> None:
+    """Feed the hub from a `MemoryStore`: every accepted frame's snapshot and events through `on_update`,
+    a cleared view through `on_reset`."""
 
-    def on_update(update: Any) -> None:
+    def on_update(update: Update) -> None:
         hub.publish_snapshot(update.snapshot_json, update.events)
 
     def on_reset() -> None:
