@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from occ4m.perception import cli
 from occ4m.perception.cli import perceive_main
 from occ4m.recording import list_episodes, load_episode
 from occ4m.schemas import DetectionFrame, MemorySnapshot
@@ -88,19 +89,15 @@ def test_a_broken_episode_is_reported_and_the_others_are_written(two_episodes, t
 
 
 def test_a_frame_the_detector_refuses_is_skipped_not_fatal(two_episodes, tmp_path, capsys, monkeypatch):
-    import occ4m.recording as recording
-
-    real = recording.load_episode
-
     def with_a_bad_frame(path):
-        ep = real(path)
+        ep = load_episode(path)
         rgb = ep.frames["shoulder_rgb"].astype(np.float32)  # float frames must lie in [0, 1]...
         rgb[3] = np.nan  # ...and never be NaN
         rgb /= 255.0
         ep.frames["shoulder_rgb"] = rgb
         return ep
 
-    monkeypatch.setattr(recording, "load_episode", with_a_bad_frame)
+    monkeypatch.setattr(cli, "load_episode", with_a_bad_frame)  # the name the command reads episodes by
     out = tmp_path / "streams"
     status = perceive_main([str(two_episodes / "T1_0"), "--out", str(out), "--no-progress"])
     assert status == 3

@@ -13,6 +13,8 @@ import os
 import sys
 from pathlib import Path
 
+from tqdm import tqdm
+
 from occ4m.perception.config import PerceptionConfig, load_config
 from occ4m.perception.detector import Detector
 from occ4m.perception.episodes import perceive_episode, perception_for
@@ -40,8 +42,6 @@ def perceive_dir(
     detector: Detector | None = None,
 ) -> tuple[list[Path], list[str]]:
     """Perceive every episode under `root` into `out`; (streams written, problems reported)."""
-    from tqdm import tqdm
-
     out.mkdir(parents=True, exist_ok=True)
     detector = detector if detector is not None else build_detector(config)  # once: SAM 3 loads weights
     written: list[Path] = []

@@ -10,17 +10,14 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from statistics import median
-from typing import TYPE_CHECKING
 
 from pydantic import ValidationError
 
 from occ4m.perception.config import PerceptionConfig
 from occ4m.perception.detector import Detector, ImageError
 from occ4m.perception.pipeline import Perception
+from occ4m.recording import Episode
 from occ4m.schemas import CameraInfo, DetectionFrame
-
-if TYPE_CHECKING:
-    from occ4m.recording import Episode
 
 
 def object_heights(episode: Episode) -> dict[str, float]:

@@ -15,6 +15,7 @@ import numpy as np
 from occ4m.geometry import Calibration, back_project_to_plane
 from occ4m.perception.config import PerceptionConfig
 from occ4m.perception.detector import Detector, ImageError, Instance, RGBImage, as_rgb, suppress
+from occ4m.perception.offline import OfflineDetector
 from occ4m.perception.world import as_depth, depth_point, plane_point
 from occ4m.schemas import CameraInfo, Detection, DetectionFrame
 
@@ -24,13 +25,11 @@ PIXEL_DECIMALS = 2
 
 
 def build_detector(config: PerceptionConfig) -> Detector:
-    """The detector named by the config; SAM 3 is imported (torch, transformers) only when chosen."""
+    """The detector named by the config."""
     if config.detector == "sam3":
-        from occ4m.perception.sam3 import Sam3Detector
+        from occ4m.perception.sam3 import Sam3Detector  # torch: only on a host that chose SAM 3 (extra sam3)
 
         return Sam3Detector.from_pretrained(config.sam3)
-    from occ4m.perception.offline import OfflineDetector
-
     return OfflineDetector(config.offline)
 
 

@@ -97,7 +97,7 @@ def read_processor_config(weights: str, local_files_only: bool) -> ImagePrep:
     for name in PROCESSOR_FILES:
         path: Path | None = folder / name if folder.is_dir() else None
         if path is None:
-            from transformers.utils import cached_file
+            from transformers.utils import cached_file  # heavy (seconds): imported only to load weights
 
             found = cached_file(
                 weights, name, local_files_only=local_files_only, _raise_exceptions_for_missing_entries=False
@@ -130,7 +130,7 @@ class Sam3Detector:
     @classmethod
     def from_pretrained(cls, config: Sam3Config) -> Sam3Detector:
         """Weights, tokenizer and processor config from a local folder or the hub."""
-        from transformers import AutoTokenizer, Sam3Model
+        from transformers import AutoTokenizer, Sam3Model  # heavy (seconds): imported only to load weights
 
         only_local = config.local_files_only
         model = Sam3Model.from_pretrained(config.weights, local_files_only=only_local)

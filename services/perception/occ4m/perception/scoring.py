@@ -12,15 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from occ4m.geometry import Calibration, project_points
+from occ4m.recording import Episode
 from occ4m.schemas import CameraInfo, DetectionFrame
-
-if TYPE_CHECKING:
-    from occ4m.recording import Episode
 
 #: Half width (m) of the largest object of the suite (a cover: 3.6 cm, a sign: 4 cm), with a margin.
 FOOTPRINT_HALF_M = 0.045
