@@ -28,16 +28,23 @@ import json
 import logging
 import os
 import signal
+import socket
 import threading
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from types import FrameType
-from typing import Any, Literal
+from typing import Any, Literal, Protocol, TypeVar
 
+import cv2
+import numpy as np
 import zenoh
+from pydantic import ValidationError
+
+from occ4m.schemas import CameraFrame, CameraInfo
 
 log = logging.getLogger("occ4m.transport")
+T = TypeVar("T")
 
 Mode = Literal["peer", "client", "router"]
 MODES: tuple[Mode, ...] = ("peer", "client", "router")
@@ -199,6 +206,44 @@ def join(args: argparse.Namespace, log: logging.Logger) -> tuple[TransportConfig
         return None
 
 
+def start(
+    args: argparse.Namespace, log: logging.Logger, setup: Callable[[argparse.Namespace], T]
+) -> tuple[T, TransportConfig, zenoh.Session] | int:
+    """The first steps of a service's `main`: logging, then `setup(args)` (what the service needs before
+    it joins: a config, an episode, a detector), then its session (`join`). Returns what `setup` made with
+    the transport config and the session, or the exit status: 2 when `setup` raised ValueError or OSError
+    (logged), 1 when the session cannot be opened."""
+    configure_logging()
+    try:
+        made = setup(args)
+    except (ValueError, OSError) as exc:  # pydantic's ValidationError and JSONDecodeError are ValueErrors
+        log.error("%s", exc)
+        return 2
+    joined = join(args, log)
+    if joined is None:
+        return 1
+    cfg, session = joined
+    return made, cfg, session
+
+
+class Service(Protocol):
+    """The Zenoh side of a service, as `serve` runs it."""
+
+    def declare_alive(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def serve(session: zenoh.Session, service: Service) -> None:
+    """Declare `service` alive and serve until SIGINT or SIGTERM; then close the service and the session."""
+    service.declare_alive()
+    try:
+        wait_for_signal()
+    finally:
+        service.close()
+        session.close()
+
+
 class Keys:
     """Key expressions of one robot namespace; one method per row of docs/DESIGN.md's key table."""
 
@@ -278,7 +323,7 @@ class FrameError(ValueError):
 
 def encode_frame(
     rgb: Any,
-    camera: Mapping[str, Any] | Any,
+    camera: CameraInfo | Mapping[str, Any],
     t: float,
     frame: int,
     *,
@@ -286,11 +331,6 @@ def encode_frame(
     depth_mm: Any = None,
 ) -> tuple[bytes, bytes]:
     """(payload, attachment) of one camera frame; `camera` is a CameraInfo or its fields."""
-    import cv2
-    import numpy as np
-
-    from occ4m.schemas import CameraFrame, CameraInfo
-
     info = camera if isinstance(camera, CameraInfo) else CameraInfo.model_validate(camera)
     image = np.ascontiguousarray(rgb, dtype=np.uint8)
     if image.shape != (info.height, info.width, 3):
@@ -319,12 +359,8 @@ def encode_frame(
     return payload, json.dumps(header, separators=(",", ":")).encode()
 
 
-def decode_header(attachment: bytes | None) -> Any:
+def decode_header(attachment: bytes | None) -> CameraFrame:
     """The `CameraFrame` header of a frame sample (validated), without touching the pixels."""
-    from pydantic import ValidationError
-
-    from occ4m.schemas import CameraFrame
-
     if not attachment:
         raise FrameError("camera frame without its CameraFrame header (the sample's attachment)")
     try:
@@ -336,11 +372,10 @@ def decode_header(attachment: bytes | None) -> Any:
         raise FrameError(f"invalid CameraFrame header: {problems}") from None
 
 
-def decode_frame(payload: bytes, attachment: bytes | None) -> tuple[Any, Any, Any]:
+def decode_frame(
+    payload: bytes, attachment: bytes | None
+) -> tuple[CameraFrame, np.ndarray, np.ndarray | None]:
     """(CameraFrame header, RGB uint8 [H, W, 3], depth uint16 [H, W] in mm or None) of a frame sample."""
-    import cv2
-    import numpy as np
-
     header = decode_header(attachment)
     w, h = header.camera.width, header.camera.height
     color, depth_bytes = payload, b""
@@ -455,8 +490,6 @@ def wait_for_signal(stop: threading.Event | None = None) -> int:
 
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port free on `host` right now (for tests and local launches on loopback)."""
-    import socket
-
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind((host, 0))
         return int(sock.getsockname()[1])

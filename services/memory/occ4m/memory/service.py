@@ -29,6 +29,7 @@ from occ4m.memory.api import create_app
 from occ4m.memory.journal import Journal, JournalError, attach
 from occ4m.memory.store import MemoryStore, Update
 from occ4m.memory.stream import load_config
+from occ4m.memory.viewer import subscribe_zenoh, viewer_hook
 
 log = logging.getLogger("occ4m.memory.service")
 
@@ -149,8 +150,6 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
 def memory_app(store: MemoryStore) -> FastAPI:
     """The memory's HTTP app with the live viewer at /viewer (`occ4m.memory.viewer`), fed by the store;
     `OCC4M_VIEWER_REPLAY` names the folders whose episodes it offers for replay."""
-    from occ4m.memory.viewer import viewer_hook
-
     return create_app(store, on_startup=[viewer_hook()])
 
 
@@ -162,7 +161,6 @@ def main(argv: Sequence[str], app_factory: Callable[[MemoryStore], FastAPI] = me
     except ValueError as exc:
         log.error("%s", exc)
         return 2
-    cfg = transport.from_args(args)
     store = MemoryStore(config)
     if args.journal is not None:
         try:
@@ -185,26 +183,20 @@ def main(argv: Sequence[str], app_factory: Callable[[MemoryStore], FastAPI] = me
             log.error("%s", exc)
             return 1
         log.info("memory HTTP on http://%s:%d", args.host, http.port)
-    try:
-        session = cfg.open()
-    except zenoh.ZError as exc:
-        log.error("cannot join the Zenoh fabric (%s): %s", cfg.mode, exc)
+    joined = transport.join(args, log)
+    if joined is None:
         if http is not None:
             http.stop()
         return 1
+    cfg, session = joined
     service = MemoryService(session, cfg.keys(), store)
     hub = getattr(app.state, "viewer_hub", None) if app is not None else None
     if hub is not None:  # the viewer shows camera frames and the executor's cue as well
-        from occ4m.memory.viewer import subscribe_zenoh
-
         subscribe_zenoh(session, hub, cfg.keys().camera_frame(), cfg.keys().cue)
-    service.declare_alive()
     log.info("memory serving %s", cfg.keys().root)
     try:
-        transport.wait_for_signal()
+        transport.serve(session, service)
     finally:
-        service.close()
-        session.close()
         if http is not None:
             http.stop()
     log.info("memory stopped after %d frames (%d rejected)", store.accepted, sum(store.rejected.values()))

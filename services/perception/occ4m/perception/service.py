@@ -177,26 +177,15 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
 
 def main(argv: Sequence[str]) -> int:
     args = parse_args(argv)
-    transport.configure_logging()
-    try:
-        perception = build_perception(args)
-    except (ValueError, OSError) as exc:
-        log.error("%s", exc)
-        return 2
-    joined = transport.join(args, log)
-    if joined is None:
-        return 1
-    cfg, session = joined
+    started = transport.start(args, log, build_perception)
+    if isinstance(started, int):
+        return started
+    perception, cfg, session = started
     service = PerceptionService(session, cfg.keys(), perception, args.camera, args.frames)
-    service.declare_alive()
     log.info(
         "perception on %s (%d phrases)", cfg.keys().camera_frame(args.camera), len(perception.vocabulary)
     )
-    try:
-        transport.wait_for_signal()
-    finally:
-        service.close()
-        session.close()
+    transport.serve(session, service)
     log.info(
         "perception stopped after %d frames (%d skipped, %s rejected)",
         service.accepted,

@@ -115,16 +115,10 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
 
 def main(argv: Sequence[str]) -> int:
     args = parse_args(argv)
-    transport.configure_logging()
-    try:
-        episode = resolve_episode(args)
-    except (ValueError, OSError) as exc:
-        log.error("%s", exc)
-        return 2
-    joined = transport.join(args, log)
-    if joined is None:
-        return 1
-    cfg, session = joined
+    started = transport.start(args, log, resolve_episode)
+    if isinstance(started, int):
+        return started
+    episode, cfg, session = started
     keys = cfg.keys()
     try:
         player = FramePlayer(session, keys, episode, [c for c in args.cameras.split(",") if c])
