@@ -1,15 +1,16 @@
 """The `occ4m` command line (docs/DESIGN.md, "Command line").
 
-Each subcommand lives in the part of the project that owns it and is imported only when called, so a host
-that installed only the memory service can still run `occ4m memory replay` without ManiSkill or torch.
-A subcommand entry point takes its own argv and returns an exit status.
+Each subcommand lives in the part of the project that owns it and is imported only when called
+(`import_part`), so a host that installed only the memory service can still run `occ4m memory replay`
+without ManiSkill or torch. A subcommand entry point takes its own argv and returns an exit status.
 """
 
 from __future__ import annotations
 
 import importlib
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
+from types import ModuleType
 
 # command words -> (module, function, one-line help, distribution that provides it)
 COMMANDS: dict[tuple[str, ...], tuple[str, str, str, str]] = {
@@ -57,19 +58,35 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+class NotInstalled(Exception):
+    """The distribution that provides a command, or one of the dependencies it names, is not installed."""
+
+
+def import_part(module_name: str, dist: str, prog: str, deps: Collection[str] = ()) -> ModuleType:
+    """`module_name`, imported now. Every part of OCC4M is its own distribution with its own heavy
+    dependencies (ManiSkill, torch, Zenoh, FastAPI), so the command line imports a part only when one of
+    its commands runs: the one place where imports wait for an optional distribution. NotInstalled says
+    what to `pip install` (`dist`) when the module, or one of the dependencies `deps`, is missing."""
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        missing = exc.name or ""
+        if missing and (missing == module_name or module_name.startswith(missing + ".")):
+            raise NotInstalled(f"{prog}: {module_name} is not installed here (pip install {dist})") from None
+        if missing in deps:
+            raise NotInstalled(f"{prog}: {missing} is missing (pip install {dist})") from None
+        raise
+
+
 def _resolve(argv: Sequence[str]) -> tuple[tuple[str, ...], Callable[[list[str]], int]] | None:
     for n in (2, 1):
         words = tuple(argv[:n])
         if words in COMMANDS:
             module_name, func, _, dist = COMMANDS[words]
             try:
-                module = importlib.import_module(module_name)
-            except ModuleNotFoundError as exc:
-                if exc.name and (exc.name == module_name or module_name.startswith(exc.name + ".")):
-                    raise SystemExit(
-                        f"occ4m {' '.join(words)}: {module_name} is not installed here (pip install {dist})"
-                    ) from None
-                raise
+                module = import_part(module_name, dist, f"occ4m {' '.join(words)}")
+            except NotInstalled as exc:
+                raise SystemExit(str(exc)) from None
             return words, getattr(module, func)
     return None
 

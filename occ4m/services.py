@@ -8,9 +8,10 @@ the matching `OCC4M_*` environment variables, and declares `occ4m/<robot>/@alive
 
 from __future__ import annotations
 
-import importlib
 import sys
 from collections.abc import Sequence
+
+from occ4m.cli import NotInstalled, import_part
 
 #: service -> (module, distribution that provides it)
 SERVICES: dict[str, tuple[str, str]] = {
@@ -20,6 +21,8 @@ SERVICES: dict[str, tuple[str, str]] = {
     "executor": ("occ4m.executor.service", "occ4m-executor[service]"),
     "sim": ("occ4m.sim.service", "occ4m-sim[service]"),
 }
+#: what a service's `service` extra brings: missing, it is named with the extra to install
+SERVICE_DEPS = ("zenoh", "fastapi", "uvicorn")
 
 
 def serve_main(argv: Sequence[str]) -> int:
@@ -33,16 +36,8 @@ def serve_main(argv: Sequence[str]) -> int:
         return 2
     module_name, dist = SERVICES[name]
     try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name and (exc.name == module_name or module_name.startswith(exc.name + ".")):
-            print(
-                f"occ4m serve {name}: {module_name} is not installed here (pip install {dist})",
-                file=sys.stderr,
-            )
-            return 2
-        if exc.name in {"zenoh", "fastapi", "uvicorn"}:
-            print(f"occ4m serve {name}: {exc.name} is missing (pip install {dist})", file=sys.stderr)
-            return 2
-        raise
+        module = import_part(module_name, dist, f"occ4m serve {name}", SERVICE_DEPS)
+    except NotInstalled as exc:
+        print(exc, file=sys.stderr)
+        return 2
     return int(module.main(rest) or 0)

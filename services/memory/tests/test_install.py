@@ -72,6 +72,21 @@ def test_the_memory_host_has_no_torch_and_no_other_part(memory_host: Path) -> No
     assert loaded == []
 
 
+def test_the_command_line_on_the_memory_host_names_what_a_missing_part_needs(memory_host: Path) -> None:
+    occ4m = str(memory_host.parent / "occ4m")
+    serve = subprocess.run([occ4m, "serve", "sim"], capture_output=True, text=True, timeout=120)
+    assert serve.returncode == 2
+    assert "occ4m.sim.service is not installed here (pip install occ4m-sim[service])" in serve.stderr
+    record = subprocess.run([occ4m, "record", "--help"], capture_output=True, text=True, timeout=120)
+    assert record.returncode == 1
+    assert "occ4m.sim.record is not installed here (pip install occ4m-sim)" in record.stderr
+    replay = subprocess.run(
+        [occ4m, "memory", "replay", str(SHUFFLE)], capture_output=True, text=True, timeout=120
+    )
+    assert replay.returncode == 0, replay.stderr
+    assert MemorySnapshot.model_validate_json(replay.stdout).objects
+
+
 @pytest.fixture
 def served(memory_host: Path) -> Iterator[tuple[str, int]]:
     """`occ4m serve memory` from the fresh venv: (HTTP base url, Zenoh port it listens on)."""
