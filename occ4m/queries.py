@@ -9,17 +9,24 @@ track when the nouns agree and every modifier of the phrase is a word of the tra
 matches "red cube" and "blue cube", "red cube" matches only "red cube"). Spelling variants are folded
 (grey/gray, colour/color, plurals, cup/container -> cover, block -> cube).
 
+Nothing here knows a scene's layout: where "on table B" is judged comes from the caller's `places` (name ->
+[x, y, z], e.g. `EpisodeMeta.places()`), and the thresholds from a `QueryConfig`.
+
 `QUERIES` lists the queries with string parameters, for a generic HTTP route or tool-calling schema:
-`run_query(snapshot, name, params)` answers with plain JSON.
+`run_query(snapshot, name, params)` answers with plain JSON; `on` takes its places from a `places`
+parameter (a JSON object).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
 
 from occ4m.schemas import MemorySnapshot, ObjectRecord
 
@@ -40,9 +47,20 @@ SYNONYMS: dict[str, str] = {
     "card": "sign",
 }
 
-#: The sim suite's fixed table geometry (services/sim layout: table A at the origin, table B 1.6 m along
-#: +y): where "on table A/B" is judged when the caller names no table positions of its own.
-DEFAULT_TABLES: dict[str, list[float]] = {"table A": [0.0, 0.0, 0.0], "table B": [0.0, 1.6, 0.0]}
+
+class QueryConfig(BaseModel):
+    """The thresholds of the queries (part of `PlannerConfig`; `run_query` takes one too)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    colocated_radius_m: float = Field(
+        0.05,
+        gt=0,
+        allow_inf_nan=False,
+        description="a visible track of another label within this planar distance of an object's last pose "
+        "is that object recoloured in place (T6). The paper gives no value; 5 cm is its memory-success "
+        "threshold (Appendix C)",
+    )
 
 
 class MemoryQueryError(LookupError):
@@ -115,7 +133,7 @@ def normalise_place_name(name: str) -> str:
     return " ".join(canonical_word(w) for w in name.split())
 
 
-def place_lookup(places: Mapping[str, Sequence[float]], name: str) -> tuple[str, list[float]]:
+def place_lookup(places: Places, name: str) -> tuple[str, list[float]]:
     """The place a phrase names: an exact (normalised) name, else the one place whose name's words all
     occur in the phrase, or whose words include all of the phrase's."""
     wanted = normalise_place_name(name)
@@ -131,7 +149,7 @@ def place_lookup(places: Mapping[str, Sequence[float]], name: str) -> tuple[str,
     raise AmbiguousMemory(f"{name!r} names several places: {sorted(h[0] for h in hits)}")
 
 
-def nearest_place(position: Sequence[float], places: Mapping[str, Sequence[float]]) -> str:
+def nearest_place(position: Sequence[float], places: Places) -> str:
     """Name of the place (e.g. a table centre) planar-nearest to a position."""
     if not places:
         raise MemoryQueryError("no places given to locate objects by")
@@ -146,7 +164,7 @@ def find(
     what: str | Phrase,
     *,
     on: str | None = None,
-    places: Mapping[str, Sequence[float]] | None = None,
+    places: Places | None = None,
 ) -> list[ObjectRecord]:
     """Every track the phrase matches, in memory order; `on` keeps those nearest to that place."""
     phrase = _phrase(what)
@@ -178,7 +196,7 @@ def the_object(
     what: str | Phrase,
     *,
     on: str | None = None,
-    places: Mapping[str, Sequence[float]] | None = None,
+    places: Places | None = None,
 ) -> ObjectRecord:
     """The one current object a phrase names ("pick the red cube"): visible tracks before unseen ones."""
     found = find(snapshot, what, on=on, places=places)
@@ -190,7 +208,7 @@ def vanished_object(
     what: str | Phrase,
     *,
     on: str | None = None,
-    places: Mapping[str, Sequence[float]] | None = None,
+    places: Places | None = None,
 ) -> ObjectRecord:
     """The one object a phrase names in the past tense ("where the green cube was"): tracks no longer
     visible before visible ones."""
@@ -203,7 +221,7 @@ def last_location(
     what: str | Phrase,
     *,
     on: str | None = None,
-    places: Mapping[str, Sequence[float]] | None = None,
+    places: Places | None = None,
 ) -> list[float]:
     """The last independently detected pose of the object a phrase names (the vanished one, if any)."""
     return list(vanished_object(snapshot, what, on=on, places=places).position)
@@ -285,11 +303,11 @@ def cover_containing(
 
 
 def colocated(
-    snapshot: MemorySnapshot, obj: ObjectRecord, radius: float = 0.05, exclude: Iterable[str] = ()
+    snapshot: MemorySnapshot, obj: ObjectRecord, *, radius: float, exclude: Iterable[str] = ()
 ) -> ObjectRecord | None:
-    """The visible track (of another label) now at an object's last pose, within `radius` (planar): after a
-    recolouring (T6) it is the same physical object under its new label. None if there is none; several
-    equally near within radius is ambiguous."""
+    """The visible track (of another label) now at an object's last pose, within `radius` (planar,
+    `QueryConfig.colocated_radius_m`): after a recolouring (T6) it is the same physical object under its new
+    label. None if there is none; several equally near within radius is ambiguous."""
     skip = set(exclude) | {obj.id}
     near = [
         (_planar(o.position, obj.position), o)
@@ -305,12 +323,13 @@ def colocated(
 
 
 def recoloured(
-    snapshot: MemorySnapshot, what: str | Phrase, claimed: Iterable[str] = (), radius: float = 0.05
+    snapshot: MemorySnapshot, what: str | Phrase, claimed: Iterable[str] = (), *, radius: float
 ) -> list[tuple[ObjectRecord, ObjectRecord]]:
     """Sorting by original colour (T6): (original track, its current track) for every track the phrase
     names ("red cube": the originally red cubes), in order of appearance. The current track is the visible
-    track of another label now at the original's last pose (the same physical object, recoloured in place),
-    or the original itself when nothing replaced it. No current track serves two originals."""
+    track of another label now at the original's last pose, within `radius` (the same physical object,
+    recoloured in place: `colocated`), or the original itself when nothing replaced it. No current track
+    serves two originals."""
     taken = set(claimed)
     out = []
     for original in sorted(find(snapshot, what), key=lambda o: (o.first_seen, o.id)):
@@ -368,7 +387,35 @@ def _answer(obj: ObjectRecord) -> dict[str, Any]:
 
 
 def _on(params: Mapping[str, str]) -> dict[str, Any]:
-    return {"on": params["on"], "places": DEFAULT_TABLES} if params.get("on") else {}
+    """`on` and the places it is judged by (the `places` parameter, JSON {name: [x, y, z]})."""
+    if not params.get("on"):
+        return {}
+    if not params.get("places"):
+        raise QueryParamError(
+            f"parameter 'on' ({params['on']!r}) needs 'places': a JSON object of the named places to judge "
+            'it by, e.g. {"table A": [0, 0, 0], "table B": [0, 2, 0]} (an episode publishes its tables)'
+        )
+    try:
+        data = json.loads(params["places"])
+    except json.JSONDecodeError as exc:
+        raise QueryParamError(f"parameter 'places' is not JSON: {exc.msg} at char {exc.pos}") from None
+    try:
+        return {"on": params["on"], "places": parse_places(data)}
+    except ValueError as exc:
+        raise QueryParamError(f"parameter 'places' {exc}") from None
+
+
+def parse_places(data: object) -> dict[str, list[float]]:
+    """Places read from JSON: an object mapping names to [x, y, z] (finite numbers); ValueError otherwise."""
+    ok = isinstance(data, dict) and all(
+        isinstance(v, list)
+        and len(v) == 3
+        and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+        for v in data.values()
+    )
+    if not ok or not isinstance(data, dict):
+        raise ValueError("must be a JSON object mapping names to [x, y, z]")
+    return {str(k): [float(x) for x in v] for k, v in data.items()}
 
 
 def _int(params: Mapping[str, str], key: str) -> int:
@@ -385,54 +432,70 @@ class Query:
     description: str
     params: dict[str, str]
     optional: tuple[str, ...]
-    answer: Callable[[MemorySnapshot, Mapping[str, str]], dict[str, Any]]
+    answer: Callable[[MemorySnapshot, Mapping[str, str], QueryConfig], dict[str, Any]]
     kind: Literal["object", "point", "list"] = "object"
 
+
+_PLACES = {
+    "places": "JSON object of named places, e.g. the episode's tables: "
+    '{"table A": [0, 0, 0], "table B": [0, 2, 0]} (needed with \'on\')'
+}
 
 QUERIES: dict[str, Query] = {
     "object": Query(
         "the one current object a phrase names (visible tracks first)",
-        {"phrase": "object phrase, e.g. 'red cube'", "on": "table name, e.g. 'table B' (optional)"},
-        ("on",),
-        lambda s, p: _answer(the_object(s, p["phrase"], **_on(p))),
+        {
+            "phrase": "object phrase, e.g. 'red cube'",
+            "on": "table name, e.g. 'table B' (optional)",
+            **_PLACES,
+        },
+        ("on", "places"),
+        lambda s, p, c: _answer(the_object(s, p["phrase"], **_on(p))),
     ),
     "last_location": Query(
         "the last detected pose of the object a phrase names (vanished tracks first)",
-        {"phrase": "object phrase, e.g. 'green cube'", "on": "table name, e.g. 'table A' (optional)"},
-        ("on",),
-        lambda s, p: _answer(vanished_object(s, p["phrase"], **_on(p))),
+        {
+            "phrase": "object phrase, e.g. 'green cube'",
+            "on": "table name, e.g. 'table A' (optional)",
+            **_PLACES,
+        },
+        ("on", "places"),
+        lambda s, p, c: _answer(vanished_object(s, p["phrase"], **_on(p))),
     ),
     "kth_appeared": Query(
         "the k-th object of a class to appear (by first_seen; k=-1 is the last)",
         {"phrase": "class phrase, e.g. 'marker'", "k": "1-based rank"},
         (),
-        lambda s, p: _answer(kth_appeared(s, p["phrase"], _int(p, "k"))),
+        lambda s, p, c: _answer(kth_appeared(s, p["phrase"], _int(p, "k"))),
     ),
     "kth_mover": Query(
         "the k-th object (of a class, if given) to start moving, by first motion onset",
         {"k": "1-based rank", "phrase": "class phrase, e.g. 'cube' (optional)"},
         ("phrase",),
-        lambda s, p: _answer(kth_mover(s, _int(p, "k"), p.get("phrase"))),
+        lambda s, p, c: _answer(kth_mover(s, _int(p, "k"), p.get("phrase"))),
     ),
     "pre_motion_pose": Query(
         "the rest pose a track left at its first motion onset",
         {"track_id": "a track id from memory"},
         (),
-        lambda s, p: {"track_id": p["track_id"], "point": pre_motion_pose(_by_id(s, p["track_id"]))},
+        lambda s, p, c: {"track_id": p["track_id"], "point": pre_motion_pose(_by_id(s, p["track_id"]))},
         "point",
     ),
     "cover_containing": Query(
         "the cover the object a phrase names vanished beneath",
         {"phrase": "object phrase, e.g. 'red cube'"},
         (),
-        lambda s, p: _answer(cover_containing(s, p["phrase"])),
+        lambda s, p, c: _answer(cover_containing(s, p["phrase"])),
     ),
     "recoloured": Query(
         "sorting by original colour: the current track of every object the phrase named originally",
         {"phrase": "original class phrase, e.g. 'red cube'"},
         (),
-        lambda s, p: {
-            "tracks": [{**_answer(now), "original_id": o.id} for o, now in recoloured(s, p["phrase"])]
+        lambda s, p, c: {
+            "tracks": [
+                {**_answer(now), "original_id": o.id}
+                for o, now in recoloured(s, p["phrase"], radius=c.colocated_radius_m)
+            ]
         },
         "list",
     ),
@@ -446,8 +509,11 @@ def _by_id(snapshot: MemorySnapshot, track_id: str) -> ObjectRecord:
     return obj
 
 
-def run_query(snapshot: MemorySnapshot, name: str, params: Mapping[str, str]) -> dict[str, Any]:
-    """Answer a public query by name with string parameters (as from a URL query string)."""
+def run_query(
+    snapshot: MemorySnapshot, name: str, params: Mapping[str, str], config: QueryConfig | None = None
+) -> dict[str, Any]:
+    """Answer a public query by name with string parameters (as from a URL query string), under `config`'s
+    thresholds (default: `QueryConfig()`)."""
     query = QUERIES.get(name)
     if query is None:
         raise QueryParamError(f"unknown query {name!r}; known: {sorted(QUERIES)}")
@@ -457,7 +523,7 @@ def run_query(snapshot: MemorySnapshot, name: str, params: Mapping[str, str]) ->
     unknown = sorted(set(params) - set(query.params))
     if unknown:
         raise QueryParamError(f"query {name!r} has no parameters {unknown}; it takes {sorted(query.params)}")
-    return {"query": name, **query.answer(snapshot, params)}
+    return {"query": name, **query.answer(snapshot, params, config or QueryConfig())}
 
 
 def tool_specs() -> list[dict[str, Any]]:

@@ -118,6 +118,30 @@ def test_http_answers_the_planners_memory_queries_on_the_live_history(
     assert {"cover_containing", "kth_appeared", "kth_mover", "last_location"} <= names
 
 
+def test_http_query_on_a_place_is_judged_by_the_callers_places(
+    store: MemoryStore, http: httpx.Client
+) -> None:
+    for line in shuffle_lines():
+        store.ingest(line)
+    snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())
+    covers = sorted((o for o in snapshot.objects if o.label == "grey cover"), key=lambda o: o.position[0])
+    assert http.get("/query/object", params={"phrase": "grey cover"}).status_code == 409  # three of them
+    places = {"table L": [-0.15, 0.0, 0.0], "table M": [0.0, 0.0, 0.0], "table R": [0.15, 0.0, 0.0]}
+    for name, cover in zip(places, covers, strict=True):
+        answer = http.get(
+            "/query/object", params={"phrase": "grey cover", "on": name, "places": json.dumps(places)}
+        )
+        assert answer.status_code == 200, answer.text
+        assert answer.json()["track_id"] == cover.id
+    # the memory knows no layout of its own: `on` without places is a bad request naming what is missing
+    missing = http.get("/query/object", params={"phrase": "grey cover", "on": "table R"})
+    assert missing.status_code == 400 and "needs 'places'" in missing.json()["detail"]
+    bad = http.get("/query/object", params={"phrase": "grey cover", "on": "table R", "places": "[1, 2]"})
+    assert bad.status_code == 400
+    spec = next(s for s in http.get("/queries").json() if s["function"]["name"] == "object")
+    assert {"on", "places"} <= set(spec["function"]["parameters"]["properties"])
+
+
 def test_memory_service_over_zenoh_matches_the_in_process_replay() -> None:
     port = transport.free_port()
     router = transport.TransportConfig.loopback(port, mode="router").open()

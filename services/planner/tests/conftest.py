@@ -161,6 +161,10 @@ def t4(turns: int = 1) -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     ]
 
 
+#: The tables of the T5 scenes, as an episode publishes them (`EpisodeMeta.places()`).
+T5_PLACES = {"table A": [0.0, 0.0, 0.0], "table B": [0.0, 1.6, 0.0]}
+
+
 @functools.cache
 def t5(query: str = "red", distractor: bool = False) -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     other = "blue" if query != "blue" else "green"
@@ -209,9 +213,32 @@ def t6() -> tuple[MemorySnapshot, list[dict[str, Any]]]:
     return snap, steps
 
 
+def t6_shifted(dx: float) -> MemorySnapshot:
+    """The T6 memory with each recoloured (blue) track `dx` along x off its original's last pose."""
+    snap, _ = t6()
+    objects = [
+        o.model_copy(update={"position": [o.position[0] + dx, *o.position[1:]]})
+        if o.label == "blue cube"
+        else o
+        for o in snap.objects
+    ]
+    return snap.model_copy(update={"objects": objects})
+
+
 @pytest.fixture
 def scenes() -> SimpleNamespace:
-    return SimpleNamespace(t1=t1, t2=t2, t3=t3, t4=t4, t5=t5, t6=t6, T6_PLACES=T6_PLACES, Episode=Episode)
+    return SimpleNamespace(
+        t1=t1,
+        t2=t2,
+        t3=t3,
+        t4=t4,
+        t5=t5,
+        t6=t6,
+        t6_shifted=t6_shifted,
+        T5_PLACES=T5_PLACES,
+        T6_PLACES=T6_PLACES,
+        Episode=Episode,
+    )
 
 
 @pytest.fixture

@@ -3,6 +3,7 @@ tool-calling model can use; answers, parameter errors and the HTTP status of eac
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -38,9 +39,10 @@ def test_every_query_answers(scenes: Any) -> None:
     assert cover["track_id"] == want4[0]["target"]["track_id"] and cover["label"] == "grey cover"
 
     t5, want5 = scenes.t5("magenta", distractor=True)
-    sign = q.run_query(t5, "last_location", {"phrase": "magenta sign", "on": "table A"})
+    tables = json.dumps(scenes.T5_PLACES)
+    sign = q.run_query(t5, "last_location", {"phrase": "magenta sign", "on": "table A", "places": tables})
     assert math.dist(sign["position"], want5[3]["target"]["point"]) < 1e-3
-    cube = q.run_query(t5, "object", {"phrase": "magenta cube", "on": "table B"})
+    cube = q.run_query(t5, "object", {"phrase": "magenta cube", "on": "table B", "places": tables})
     assert cube["track_id"] == want5[1]["target"]["track_id"]
 
     t6, want6 = scenes.t6()
@@ -62,8 +64,15 @@ def test_every_query_answers(scenes: Any) -> None:
         ("pre_motion_pose", {"track_id": "obj-0"}, 404, "never moved"),
         ("pre_motion_pose", {"track_id": "obj-404"}, 404, "no track"),
         ("cover_containing", {"phrase": "red cube"}, 404, "no cover contains"),
+        ("object", {"phrase": "red cube", "on": "table B"}, 400, "'on' .* needs 'places'"),
+        ("object", {"phrase": "red cube", "on": "table B", "places": "{oops"}, 400, "not JSON"),
+        ("object", {"phrase": "red cube", "on": "table B", "places": '{"table B": [0, 1]}'}, 400, r"\[x, y, z\]"),
+        ("object", {"phrase": "red cube", "on": "table B", "places": '[[0, 0, 0]]'}, 400, "JSON object"),
+        ("object", {"phrase": "red cube", "on": "table C", "places": '{"table B": [0, 2, 0]}'}, 404, "no place named"),
+        ("object", {"phrase": "red cube", "on": "table B", "places": '{"table A": [0, 0, 0], "table B": [0, 2, 0]}'},
+         404, "no red cube on table B"),
     ],
-)
+)  # fmt: skip
 def test_query_failures_have_statuses(
     scenes: Any, name: str, params: dict[str, str], status: int, match: str
 ) -> None:
@@ -72,6 +81,20 @@ def test_query_failures_have_statuses(
         q.run_query(snapshot, name, params)
     assert q.http_status(info.value) == status
     assert isinstance(info.value, AmbiguousMemory) == (status == 409)
+
+
+def test_places_without_on_change_nothing(scenes: Any) -> None:
+    t1, _ = scenes.t1()
+    plain = q.run_query(t1, "object", {"phrase": "red cube"})
+    assert q.run_query(t1, "object", {"phrase": "red cube", "places": '{"table B": [0, 2, 0]}'}) == plain
+
+
+def test_recoloured_radius_from_the_config(scenes: Any) -> None:
+    t6 = scenes.t6_shifted(0.03)  # the blue tracks 3 cm off the originals' last poses
+    labels = [t["label"] for t in q.run_query(t6, "recoloured", {"phrase": "red cube"})["tracks"]]
+    assert labels == ["blue cube", "blue cube"]  # default QueryConfig: within 5 cm
+    tight = q.run_query(t6, "recoloured", {"phrase": "red cube"}, q.QueryConfig(colocated_radius_m=0.02))
+    assert [t["label"] for t in tight["tracks"]] == ["red cube", "red cube"]  # no track replaced them
 
 
 def test_tool_specs_cover_the_table() -> None:

@@ -7,8 +7,17 @@ import math
 from typing import Any
 
 import pytest
+from pydantic import ValidationError
 
-from occ4m.planner import AmbiguousMemory, GoalNotUnderstood, MemoryQueryError, PlanningError, plan
+from occ4m.planner import (
+    AmbiguousMemory,
+    GoalNotUnderstood,
+    MemoryQueryError,
+    PlannerConfig,
+    PlanningError,
+    plan,
+)
+from occ4m.queries import QueryConfig
 from occ4m.schemas import MemorySnapshot, ObjectRecord
 
 T1 = "Put the {a} cube where the {b} cube was."
@@ -103,16 +112,30 @@ def test_t4_containment(scenes: Any, steps_of: Any, goal: str, turns: int) -> No
 
 @pytest.mark.parametrize("colour", ["red", "magenta", "blue"])
 def test_t5_sign_on_table_a(scenes: Any, steps_of: Any, colour: str) -> None:
-    check(T5.format(c=colour), scenes.t5(colour), steps_of)
+    check(T5.format(c=colour), scenes.t5(colour), steps_of, places=scenes.T5_PLACES)
 
 
 def test_t5_sign_of_the_colour_on_table_b_is_not_the_one(scenes: Any, steps_of: Any) -> None:
-    check(T5.format(c="red"), scenes.t5("red", distractor=True), steps_of)
+    check(T5.format(c="red"), scenes.t5("red", distractor=True), steps_of, places=scenes.T5_PLACES)
 
 
 def test_t5_paraphrase(scenes: Any, steps_of: Any) -> None:
     goal = "Grab the green cube on table B and put it at the remembered location of the green sign on table A"
-    check(goal, scenes.t5("green"), steps_of)
+    check(goal, scenes.t5("green"), steps_of, places=scenes.T5_PLACES)
+
+
+def test_t5_tables_come_from_the_caller(scenes: Any, steps_of: Any) -> None:
+    snapshot, want = scenes.t5("red")
+    with pytest.raises(MemoryQueryError, match=r"'table B', but no table positions were given"):
+        plan(T5.format(c="red"), snapshot)
+    with pytest.raises(MemoryQueryError, match=r"no place named 'table B'"):
+        plan(T5.format(c="red"), snapshot, places={"table A": [0.0, 0.0, 0.0], "left bin": [0.1, 1.6, 0.0]})
+    # tables elsewhere: the cubes (y ~ 1.5-1.7) are now nearer table A, so table B has no red cube
+    moved = {"table A": [0.0, 1.6, 0.0], "table B": [0.0, 4.0, 0.0]}
+    with pytest.raises(MemoryQueryError, match="no red cube on table B"):
+        plan(T5.format(c="red"), snapshot, places=moved)
+    # bins among the places do not count as tables
+    check(T5.format(c="red"), (snapshot, want), steps_of, places={**scenes.T5_PLACES, "red bin": [0, 1.7, 0]})
 
 
 def _t6_places(scenes: Any) -> dict[str, list[float]]:
@@ -134,6 +157,39 @@ def test_t6_sort_by_original_colour(scenes: Any, steps_of: Any, goal: str) -> No
 def test_t6_bins_by_colour_name(scenes: Any, steps_of: Any) -> None:
     goal = "Sort the cubes into the bins by their original colour"
     check(goal, scenes.t6(), steps_of, places=scenes.T6_PLACES)
+
+
+@pytest.mark.parametrize("slot_m", [0.02, 0.034, 0.05])
+def test_t6_bin_slots_follow_the_config(scenes: Any, slot_m: float) -> None:
+    snapshot, _ = scenes.t6()
+    steps = plan(T6, snapshot, places=_t6_places(scenes), config=PlannerConfig(bin_slot_m=slot_m)).steps
+    offsets = sorted(
+        (round(abs(s.target.point[0] - c[0]), 6), round(abs(s.target.point[1] - c[1]), 6))
+        for s in steps
+        if s.skill == "place"
+        for c in scenes.T6_PLACES.values()
+        if math.dist(s.target.point, c) < 0.1
+    )
+    assert offsets == [(slot_m, slot_m)] * 4
+
+
+def test_t6_recoloured_within_the_configured_radius(scenes: Any) -> None:
+    snapshot = scenes.t6_shifted(0.03)  # the blue tracks 3 cm off the originals' last poses
+    blue = {o.id for o in snapshot.objects if o.label == "blue cube"}
+
+    def picked(config: PlannerConfig) -> set[str | None]:
+        steps = plan(T6, snapshot, places=_t6_places(scenes), config=config).steps
+        return {s.target.track_id for s in steps if s.skill == "pick"}
+
+    assert picked(PlannerConfig()) == blue  # within the paper-default 5 cm
+    assert not picked(PlannerConfig(queries=QueryConfig(colocated_radius_m=0.02))) & blue  # the originals
+
+
+@pytest.mark.parametrize("bad", [{"bin_slot_m": 0}, {"bin_slot_m": -0.01}, {"queries": {"colocated_radius_m": 0}},
+                                 {"queries": {"colocated_radius_m": float("inf")}}, {"queries": {"radius": 0.05}}])  # fmt: skip
+def test_thresholds_are_validated(bad: dict[str, Any]) -> None:
+    with pytest.raises(ValidationError):
+        PlannerConfig.model_validate(bad)
 
 
 def test_t6_cubes_sharing_a_bin_are_set_beside_each_other(scenes: Any) -> None:
@@ -253,12 +309,10 @@ def test_two_red_cubes_on_table_b_are_ambiguous(scenes: Any) -> None:
     snapshot, _ = scenes.t5("red")
     snapshot = _duplicate(snapshot, "red cube", position=[-0.1, 1.7, 0.02])
     with pytest.raises(AmbiguousMemory, match="red cube"):
-        plan(T5.format(c="red"), snapshot)
+        plan(T5.format(c="red"), snapshot, places=scenes.T5_PLACES)
 
 
 def test_navigation_only_when_tables_are_named(scenes: Any, steps_of: Any) -> None:
-    from occ4m.planner import PlannerConfig
-
     snapshot, _ = scenes.t1()
     goal = T1.format(a="red", b="green")
     assert [s["skill"] for s in steps_of(plan(goal, snapshot))] == ["pick", "place"]

@@ -7,7 +7,8 @@
     GET /healthz          liveness and the counters of accepted and rejected inputs
     GET /queries          the public memory queries the rules planner uses, as OpenAI-style tool specs
     GET /query/{name}?..  answer one of them on the current history (400 bad parameters, 404 no such
-                          query or no answer, 409 ambiguous memory), so an LLM planner with tool calling can use them too
+                          query or no answer, 409 ambiguous memory), so an LLM planner with tool calling can use them too;
+                          `on=table B` is judged by the caller's `places={"table B": [x, y, z], ...}` (JSON)
     POST /reset           start a new episode, optionally under a new MemoryConfig (needs the API token)
     GET /docs, /openapi.json
 
@@ -28,6 +29,7 @@ from fastapi.responses import Response
 
 from occ4m.memory.auth import TokenAuth
 from occ4m.memory.store import MemoryStore
+from occ4m.queries import QUERIES, MemoryQueryError, http_status, run_query, tool_specs
 from occ4m.schemas import MemoryConfig, MemoryEvent, MemorySnapshot, ObjectRecord
 
 JSON = "application/json"
@@ -83,15 +85,14 @@ async def healthz(store: Store) -> dict[str, Any]:
 
 @router.get("/queries", summary="The public memory queries, as OpenAI-style function tools")
 async def query_specs() -> list[dict[str, Any]]:
-    from occ4m.queries import tool_specs
-
     return tool_specs()
 
 
 @router.get(
     "/query/{name}",
     summary="Answer a public memory query on the current history (parameters in the query string)",
-    description="Which parameters a query takes is listed by GET /queries; they are plain strings.",
+    description="Which parameters a query takes is listed by GET /queries; they are plain strings "
+    "(`places`, which `on` needs, is a JSON object of named places).",
     responses={
         400: {"description": "missing, unknown or malformed parameters for this query"},
         404: {"description": "no such query, or nothing in memory answers it"},
@@ -99,8 +100,6 @@ async def query_specs() -> list[dict[str, Any]]:
     },
 )
 def query(name: str, request: Request, store: Store) -> dict[str, Any]:
-    from occ4m.queries import QUERIES, MemoryQueryError, http_status, run_query
-
     if name not in QUERIES:
         raise HTTPException(status_code=404, detail=f"no query {name!r}; known: {sorted(QUERIES)}")
     snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())

@@ -25,6 +25,7 @@ from occ4m.planner.core import plan
 from occ4m.planner.errors import PlanningError
 from occ4m.planner.llm import MODELS
 from occ4m.planner.registry import BACKENDS
+from occ4m.queries import parse_places
 from occ4m.recording import episode_places
 from occ4m.schemas import MemorySnapshot
 
@@ -79,14 +80,10 @@ def _places(args: argparse.Namespace) -> dict[str, list[float]] | None:
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"the episode's tables or fixtures are malformed: {exc!r}") from None
     if args.places is not None:
-        data = _read_json(args.places, "places file")
-        ok = isinstance(data, dict) and all(
-            isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v)
-            for v in data.values()
-        )
-        if not ok:
-            raise InputError(f"the places file {args.places} must map names to [x, y, z]")
-        places.update({str(k): [float(x) for x in v] for k, v in data.items()})
+        try:
+            places.update(parse_places(_read_json(args.places, "places file")))
+        except ValueError as exc:
+            raise InputError(f"the places file {args.places} {exc}") from None
     return places or None
 
 

@@ -1,8 +1,9 @@
-"""Planner configuration: backend choice, model names, endpoints and keys (from the environment by default).
+"""Planner configuration: backend choice, model names, endpoints and keys (from the environment by default),
+and the thresholds of the rules backend and its memory queries.
 
 JSON config files (`occ4m plan --config CFG.json`) use the same field names and reject unknown keys:
 `{"gemini": {"model": "gemini-2.5-flash"}, "openai": {"base_url": "http://localhost:11434/v1",
-"model": "qwen2.5:7b"}, "retries": 0}`.
+"model": "qwen2.5:7b"}, "retries": 0, "queries": {"colocated_radius_m": 0.05}}`.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from occ4m.planner.registry import BACKENDS, backend_names
+from occ4m.queries import QueryConfig
 
 _CONFIG = ConfigDict(extra="forbid")
 
@@ -65,7 +67,8 @@ class OpenAIConfig(_ModelConfig):
 
 
 class PlannerConfig(BaseModel):
-    """Everything a planner call needs besides the goal, the memory and the places."""
+    """Everything a planner call needs besides the goal, the memory and the places (which come from the
+    caller, e.g. `EpisodeMeta.places()`: the planner knows no scene layout of its own)."""
 
     model_config = _CONFIG
 
@@ -86,4 +89,16 @@ class PlannerConfig(BaseModel):
     )
     navigate: bool | None = Field(
         None, description="rules: navigate before every pick/place (default: only when the goal names tables)"
+    )
+    bin_slot_m: float = Field(
+        0.034,
+        gt=0,
+        allow_inf_nan=False,
+        description="rules, sorting into bins (T6): two to four objects sharing a bin go to the corners of a "
+        "square this far from its centre along x and y, beside each other instead of stacked. The paper gives "
+        "no value; 3.4 cm fits 5 cm cubes in a bin 14.8 cm wide inside, 4.8 cm from the centre, well inside "
+        "the 12 cm success radius (Appendix C)",
+    )
+    queries: QueryConfig = Field(
+        default_factory=QueryConfig, description="thresholds of the memory queries (occ4m.queries)"
     )

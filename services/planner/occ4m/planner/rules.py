@@ -16,7 +16,8 @@ Sorting by original colour (T6) is its own form: "sort the cubes into the bins b
 "put the originally red cubes in the red bin and the originally green ones in the green bin".
 
 Picks target tracks (`{"track_id"}`: the executor follows the live object); places are points copied from
-memory or from the given places (`{"point"}`: a fixed historical place). Nothing is estimated.
+memory or from the given places (`{"point"}`: a fixed historical place). Nothing is estimated, and no scene
+layout is assumed: "table B" and "the left bin" are the caller's `places`, the thresholds `PlannerConfig`'s.
 """
 
 from __future__ import annotations
@@ -30,8 +31,6 @@ from occ4m.planner.config import PlannerConfig
 from occ4m.planner.errors import GoalNotUnderstood, MemoryQueryError, PlanningError
 from occ4m.planner.registry import register_backend
 from occ4m.schemas import MemorySnapshot, ObjectRecord, Plan, PlanStep, Target
-
-DEFAULT_PLACES = q.DEFAULT_TABLES
 
 #: Nouns understood even before memory holds such an object.
 BASE_NOUNS = frozenset({"cube", "marker", "sign", "cover", "bin", "object", "item", "thing"})
@@ -348,7 +347,12 @@ class _Resolver:
     def _on(self, on: str | None) -> dict[str, object]:
         if on is None:
             return {}
-        return {"on": on, "places": self.tables or DEFAULT_PLACES}
+        if not self.tables:
+            raise MemoryQueryError(
+                f"the goal names {on!r}, but no table positions were given: pass places={{'table A': "
+                "[x, y, z], ...} (an episode publishes its tables)"
+            )
+        return {"on": on, "places": self.tables}
 
     def obj(self, ref: ObjRef, held: ObjectRecord | None) -> ObjectRecord:
         s = self.snapshot
@@ -419,7 +423,7 @@ def _steps_for(clauses: list[Clause], resolver: _Resolver, navigate: bool) -> li
 # -- T6: sorting by original colour --------------------------------------------------------------------------
 
 
-def _sort_steps(goal: str, snapshot: MemorySnapshot, vocab: Vocabulary) -> list[PlanStep]:
+def _sort_steps(goal: str, snapshot: MemorySnapshot, vocab: Vocabulary, cfg: PlannerConfig) -> list[PlanStep]:
     text = _normalise(goal, vocab)
     places = dict(vocab.places)
     for m in re.finditer(r"(?:the\s+)?(\w+(?:\s+\w+)?)\s+(?:is\s+|are\s+)?(?:at\s+|=\s*)?@pt(\d+)", text):
@@ -435,10 +439,15 @@ def _sort_steps(goal: str, snapshot: MemorySnapshot, vocab: Vocabulary) -> list[
             continue
         if any(p.noun == noun and w in p.modifiers for p in labels):
             colours.append(w)
+    radius = cfg.queries.colocated_radius_m
     if not colours:  # "sort the cubes by their original colour": the colours of the recoloured tracks
         for o in sorted(snapshot.objects, key=lambda o: (o.first_seen, o.id)):
             p = q.Phrase.parse(o.label)
-            if p.noun == noun and o.state != "visible" and q.colocated(snapshot, o) is not None:
+            if (
+                p.noun == noun
+                and o.state != "visible"
+                and q.colocated(snapshot, o, radius=radius) is not None
+            ):
                 colours += [w for w in sorted(p.modifiers) if w not in colours and w not in current]
     if not colours:
         raise _not_understood(goal, f"it names no original colour of any {noun} in memory")
@@ -447,7 +456,7 @@ def _sort_steps(goal: str, snapshot: MemorySnapshot, vocab: Vocabulary) -> list[
     picked: list[list[float]] = []
     for colour in colours:
         bin_point = _bin_for(colour, colours, text, places, snapshot)
-        for _, now in q.recoloured(snapshot, f"{colour} {noun}", claimed):
+        for _, now in q.recoloured(snapshot, f"{colour} {noun}", claimed, radius=radius):
             claimed.add(now.id)
             sorted_into.append((now.id, bin_point))
             picked.append(list(now.position))
@@ -467,32 +476,32 @@ def _sort_steps(goal: str, snapshot: MemorySnapshot, vocab: Vocabulary) -> list[
         key = tuple(bin_point)
         k, filled[key] = filled.get(key, 0), filled.get(key, 0) + 1
         steps.append(PlanStep(skill="pick", target=Target(track_id=track_id)))
-        slot = bin_slot(bin_point, k, per_bin[key], toward=area)
+        slot = bin_slot(bin_point, k, per_bin[key], toward=area, slot_m=cfg.bin_slot_m)
         steps.append(PlanStep(skill="place", target=Target(point=slot)))
     return steps
 
 
-#: Where objects sorted into one bin go, as (dx, dy) from the bin's centre: one alone at the centre, two to
-#: four at the corners of a square, so that objects sharing a bin are set beside each other instead of
-#: stacked. Sized for the suite's bins (18 cm outside, 14.8 cm inside) and 5 cm cubes: a corner slot leaves
-#: 1.5 cm to the walls and 1.8 cm between neighbours, and lies 4.8 cm from the centre, well inside the 12 cm
-#: success radius (Appendix C).
-BIN_SLOT_M = 0.034
+#: Where objects sorted into one bin go, as (dx, dy) signs from the bin's centre: one alone at the centre,
+#: two to four at the corners of a square (`PlannerConfig.bin_slot_m` from the centre along x and y), so
+#: that objects sharing a bin are set beside each other instead of stacked.
 _CORNERS = ((1, 1), (-1, -1), (1, -1), (-1, 1))
 
 
-def bin_slot(centre: Sequence[float], k: int, n: int, toward: Sequence[float] = (0.0, 0.0)) -> list[float]:
-    """The place point of the k-th (0-based) of n objects put into the bin at `centre`, corners taken
-    nearest `toward` (x, y) first; a fifth and later object goes to the centre, on top of the others."""
+def bin_slot(
+    centre: Sequence[float], k: int, n: int, toward: Sequence[float] = (0.0, 0.0), *, slot_m: float
+) -> list[float]:
+    """The place point of the k-th (0-based) of n objects put into the bin at `centre`, corners `slot_m`
+    off the centre taken nearest `toward` (x, y) first; a fifth and later object goes to the centre, on top
+    of the others."""
     x, y, z = (float(v) for v in centre)
     if n == 1 or k >= len(_CORNERS):
         return [x, y, z]
     corners = sorted(
         _CORNERS,
-        key=lambda c: (x + c[0] * BIN_SLOT_M - toward[0]) ** 2 + (y + c[1] * BIN_SLOT_M - toward[1]) ** 2,
+        key=lambda c: (x + c[0] * slot_m - toward[0]) ** 2 + (y + c[1] * slot_m - toward[1]) ** 2,
     )
     sx, sy = corners[k]
-    return [round(x + sx * BIN_SLOT_M, 6), round(y + sy * BIN_SLOT_M, 6), z]
+    return [round(x + sx * slot_m, 6), round(y + sy * slot_m, 6), z]
 
 
 def _bin_for(
@@ -541,7 +550,7 @@ def plan_rules(
 ) -> Plan:
     """Compile the goal into memory queries and answer them. `places` names fixed task geometry (tables,
     bins: name -> [x, y, z]); `config.navigate` forces base motion before every pick and place (default:
-    only when the goal names tables)."""
+    only when the goal names tables), `config.bin_slot_m` and `config.queries` hold the thresholds."""
     cfg = config or PlannerConfig()
     navigate = cfg.navigate
     if not goal or not goal.strip():
@@ -559,7 +568,7 @@ def plan_rules(
     given = {k: [float(x) for x in v] for k, v in (places or {}).items()}
     vocab = Vocabulary(nouns=frozenset(nouns), places=given)
     if _SORT_RE.search(goal.lower()):
-        steps = _sort_steps(goal, snapshot, vocab)
+        steps = _sort_steps(goal, snapshot, vocab, cfg)
         if navigate:
             steps = [m for st in steps for m in (PlanStep(skill="navigate", target=st.target), st)]
     else:

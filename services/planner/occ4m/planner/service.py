@@ -30,6 +30,7 @@ from occ4m import transport
 from occ4m.planner.config import BackendName, PlannerConfig
 from occ4m.planner.core import plan
 from occ4m.planner.errors import PlanningError
+from occ4m.queries import parse_places
 from occ4m.schemas import MemorySnapshot
 from occ4m.schemas.types import Vec3
 
@@ -153,9 +154,11 @@ def main(argv: Sequence[str]) -> int:
     transport.configure_logging()
     try:
         config = PlannerConfig.model_validate(_load(args.config))
-        places = _load(args.places)
-        if not isinstance(places, dict):
-            raise ValueError("the places file must map names to [x, y, z]")
+        data = _load(args.places)
+        try:
+            places = parse_places(data)
+        except ValueError as exc:
+            raise ValueError(f"the places file {args.places} {exc}") from None
     except (OSError, ValueError) as exc:  # ValidationError and JSONDecodeError are ValueErrors
         log.error("%s", exc)
         return 2
