@@ -16,8 +16,10 @@ from occ4m.geometry import Calibration, project_points
 from occ4m.planner import BackendError, GeminiConfig, OpenAIConfig, PlanningError
 from occ4m.planner import framesamp as fs
 from occ4m.planner.llm import GeminiModel, OpenAIModel
+from occ4m.recording import list_episodes, load_episode
 from occ4m.schemas import CameraInfo
 from occ4m.sim import layout
+from occ4m.sim.oracle import ground_truth_points
 
 
 def camera(base: tuple[float, float, float] = layout.HOME_BASE) -> CameraInfo:
@@ -246,9 +248,6 @@ def last_seen(episode: Any, name: str) -> int:
 def test_framesamp_on_recordings(recordings: Path, task: str, model_server: Any, bodies: Any) -> None:
     """An answer that points exactly at the ground truth in the constrained frames comes back as the ground
     truth world points: the frame's own calibration and the target height are used."""
-    from occ4m.recording import list_episodes, load_episode
-    from occ4m.sim.oracle import ground_truth_points
-
     model = GeminiModel(GeminiConfig(api_key="k", base_url=model_server.url, timeout_s=10))
     for path in list_episodes(recordings, task)[:1]:
         episode = load_episode(path)

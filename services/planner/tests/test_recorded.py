@@ -13,7 +13,9 @@ import pytest
 
 from occ4m.memory.tracker import Memory
 from occ4m.planner import plan
+from occ4m.recording import list_episodes, load_episode
 from occ4m.schemas import MemorySnapshot, Plan
+from occ4m.sim.oracle import ground_truth_points, oracle_frames
 
 pytestmark = pytest.mark.sim
 
@@ -22,8 +24,6 @@ TASKS = ["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"]
 
 
 def _memory(episode: Any) -> MemorySnapshot:
-    from occ4m.sim.oracle import oracle_frames
-
     memory = Memory()
     snapshot = memory.snapshot()
     for frame in oracle_frames(episode):
@@ -48,9 +48,6 @@ def _transfers(result: Plan) -> list[tuple[str, list[float] | None]]:
 
 @pytest.mark.parametrize("task", TASKS)
 def test_rules_plan_matches_ground_truth(recordings: Path, task: str) -> None:
-    from occ4m.recording import list_episodes, load_episode
-    from occ4m.sim.oracle import ground_truth_points
-
     paths = list_episodes(recordings, task)
     assert paths, f"no recorded {task} episodes in {recordings}"
     for path in paths:

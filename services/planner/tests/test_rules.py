@@ -61,44 +61,35 @@ def test_t1_last_location(scenes: Any, steps_of: Any, colours: tuple[str, str]) 
     check(T1.format(a=colours[0], b=colours[1]), scenes.t1(colours), steps_of)
 
 
-@pytest.mark.parametrize(
-    "goal",
-    [
-        "Place the {a} cube at the last location of the {b} cube",
-        "move the {a} block to where the {b} block used to be",
-        "Pick up the {a} cube and put it where the {b} cube was",
-        "put the {a} cube at the {b} cube's old spot.",
-        "Put the {a} cube back where the {b} cube was last seen",
-    ],
-)
-def test_t1_paraphrases(scenes: Any, steps_of: Any, goal: str) -> None:
-    check(goal.format(a="orange", b="cyan"), scenes.t1(("orange", "cyan")), steps_of)
+#: (scene, goal): T1 last locations (orange and cyan cubes), T2 appearance order, T3 movers.
+PHRASINGS = [
+    *(
+        ("t1", goal.format(a="orange", b="cyan"))
+        for goal in (
+            "Place the {a} cube at the last location of the {b} cube",
+            "move the {a} block to where the {b} block used to be",
+            "Pick up the {a} cube and put it where the {b} cube was",
+            "put the {a} cube at the {b} cube's old spot.",
+            "Put the {a} cube back where the {b} cube was last seen",
+            "First pick up the {a} cube, then put it where the {b} cube was",
+        )
+    ),
+    ("t2", T2),
+    ("t2", "Put the blue cube on the marker that appeared first and the red cube on the marker that appeared second"),
+    ("t2", "place the blue cube onto the first marker to appear, then the red cube onto the second one"),
+    ("t2", "Put the blue cube on the first green marker and the red cube on the second"),
+    ("t2", "Please put the blue cube on the first marker, and then finally the red cube on the second marker"),
+    ("t3", T3),
+    ("t3", "Pick the second cube that moved and put it at the first mover's pre-motion pose"),
+    ("t3", "take the cube that moved second and place it where the first cube to move started"),
+    ("t3", "Pick up the second mover and place it at the pre-motion position of the first cube that moved"),
+]  # fmt: skip
 
 
-@pytest.mark.parametrize(
-    "goal",
-    [
-        T2,
-        "Put the blue cube on the marker that appeared first and the red cube on the marker that appeared second",
-        "place the blue cube onto the first marker to appear, then the red cube onto the second one",
-        "Put the blue cube on the first green marker and the red cube on the second",
-    ],
-)
-def test_t2_appearance_order(scenes: Any, steps_of: Any, goal: str) -> None:
-    check(goal, scenes.t2(), steps_of)
-
-
-@pytest.mark.parametrize(
-    "goal",
-    [
-        T3,
-        "Pick the second cube that moved and put it at the first mover's pre-motion pose",
-        "take the cube that moved second and place it where the first cube to move started",
-        "Pick up the second mover and place it at the pre-motion position of the first cube that moved",
-    ],
-)
-def test_t3_movers(scenes: Any, steps_of: Any, goal: str) -> None:
-    check(goal, scenes.t3(), steps_of)
+@pytest.mark.parametrize(("scene", "goal"), PHRASINGS)
+def test_phrasings(scenes: Any, steps_of: Any, scene: str, goal: str) -> None:
+    case = scenes.t1(("orange", "cyan")) if scene == "t1" else getattr(scenes, scene)()
+    check(goal, case, steps_of)
 
 
 @pytest.mark.parametrize("turns", [1, 2])

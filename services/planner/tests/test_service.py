@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import json
 import math
+import signal
+import subprocess
+import sys
 from collections.abc import Iterator
 from typing import Any
 
@@ -90,10 +93,6 @@ def test_no_memory_is_a_clear_failure(fabric: Any) -> None:
 
 
 def test_occ4m_serve_planner(scenes: Any, steps_of: Any, tmp_path: Any) -> None:
-    import signal
-    import subprocess
-    import sys
-
     port = transport.free_port()
     router = transport.TransportConfig.loopback(port, mode="router").open()
     client = transport.TransportConfig.loopback(port).open()

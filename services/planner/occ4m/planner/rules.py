@@ -41,7 +41,10 @@ PLACE_VERBS = frozenset(
     {"place", "put", "set", "move", "bring", "carry", "transfer", "relocate", "return", "lay", "deposit"}
 )
 DROP_VERBS = frozenset({"drop", "release", "toss", "throw"})
-_FILLER = frozenset({"please", "now", "then", "and", "finally", "next", "also", "first", "lastly", "after"})
+#: Words dropped at the start of a clause ("then put ..."); the sequence words only before a verb ("first
+#: put ...", not "first marker ...").
+_FILLER = frozenset({"please", "now", "then", "and", "finally", "next", "also", "lastly"})
+_SEQUENCE = frozenset({"first", "after"})
 
 MOVER_WORDS = frozenset({"moved", "mover", "moving", "move", "moves", "displaced", "shifted"})
 APPEAR_WORDS = frozenset(
@@ -284,9 +287,9 @@ def parse_goal(goal: str, vocab: Vocabulary) -> list[Clause]:
     last_verb: str | None = None
     for raw in _CLAUSE_SPLIT.split(text):
         words = raw.split()
-        while words and words[0] in _FILLER and len(words) > 1 and _verb(words[1]) is not None:
+        while words and words[0] in _FILLER | _SEQUENCE and len(words) > 1 and _verb(words[1]) is not None:
             words = words[1:]
-        while words and words[0] in {"please", "now", "then", "and", "finally", "next", "also", "lastly"}:
+        while words and words[0] in _FILLER:
             words = words[1:]
         if not words:
             continue
