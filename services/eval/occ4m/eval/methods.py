@@ -24,7 +24,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from occ4m.eval.episode import ground_truth_plan as track_bound_plan
+from occ4m.eval.episode import ground_truth_plan
 from occ4m.eval.metrics import Decision, PredictedTransfer
 from occ4m.executor.binding import BindingError, resolve
 from occ4m.memory.tracker import Memory
@@ -161,9 +161,9 @@ def decision_from_plan(plan: Plan, snapshot: MemorySnapshot) -> Decision:
     return Decision(transfers)
 
 
-def ground_truth_plan(meta: EpisodeMeta) -> Plan:
-    """The task-specific ground-truth plan: pick each required object at its true place, place it at the
-    true target (fixed points: the oracle needs no memory)."""
+def ground_truth_point_plan(meta: EpisodeMeta) -> Plan:
+    """The ground-truth plan on fixed points: pick each required object at its true place, place it at the
+    true target (needs no memory; ``occ4m.eval.episode.ground_truth_plan`` binds the picks to tracks)."""
     steps: list[PlanStep] = []
     for tr in meta.ground_truth["transfers"]:
         steps.append(PlanStep(skill="pick", target=Target(point=tr["pick"]["position"])))
@@ -266,9 +266,9 @@ def run_oracle_plan(episode: Episode, cfg: RunConfig) -> MethodOutput:
     memory = oracle_memory(episode)
     snapshot = memory.snapshot()
     try:
-        p = track_bound_plan(episode, snapshot)
+        p = ground_truth_plan(episode, snapshot)
     except LookupError:
-        p = ground_truth_plan(episode.meta)
+        p = ground_truth_point_plan(episode.meta)
     return MethodOutput(ground_truth_decision(episode.meta), p, snapshot, memory, None)
 
 
