@@ -13,31 +13,19 @@ then photographs the page in headless Chromium. `--replay` photographs the repla
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 from occ4m.geometry import Calibration, reproject
 from occ4m.memory.api import create_app
+from occ4m.memory.browser import CHROMIUM, headless_chromium
 from occ4m.memory.service import HttpServer
 from occ4m.memory.store import MemoryStore
 from occ4m.memory.stream import BadLine
 from occ4m.memory.viewer import ViewerHub, viewer_hook
 from occ4m.memory.viewer_replay import Detections, ReplayLibrary, recording_frames
 from occ4m.recording import load_episode
-from occ4m.schemas import CameraInfo, MemorySnapshot
-
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+from occ4m.schemas import MemorySnapshot
 
 
 def feed(
@@ -61,7 +49,7 @@ def feed(
         episode.frames["shoulder_rgb"][k],
     )
     snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())
-    try:
+    try:  # the plan and its cue need the planner and the executor: without them, the memory alone
         from occ4m.executor.binding import resolve
         from occ4m.planner.core import plan
     except ModuleNotFoundError:
@@ -74,7 +62,7 @@ def feed(
     target = the_plan.steps[step].target
     assert target is not None
     point = resolve(target, snapshot)
-    seen = reproject(point, Calibration.from_camera(CameraInfo.model_validate(last.camera.model_dump())))
+    seen = reproject(point, Calibration.from_camera(last.camera))
     hub.publish_cue(
         {
             "step": step,
@@ -103,10 +91,8 @@ def main(argv: list[str]) -> int:
         default="auto",
         help="the memory's input: the folder's detections.jsonl, perception, or the recorded ground truth",
     )
-    parser.add_argument("--chromium", default="/usr/bin/chromium")
+    parser.add_argument("--chromium", default=str(CHROMIUM))
     args = parser.parse_args(argv)
-    from playwright.sync_api import sync_playwright
-
     store = MemoryStore()
     library = ReplayLibrary([args.episode.parent], detections=args.detections)
     app = create_app(store, on_startup=[viewer_hook(library)])
@@ -114,16 +100,8 @@ def main(argv: list[str]) -> int:
     feed(store, hub, args.episode, args.frame, args.detections)
     server = HttpServer(app, "127.0.0.1", 0)
     server.start()
-    profile = tempfile.mkdtemp(prefix="occ4m-chromium-")
     try:
-        with sync_playwright() as pw:
-            ctx = pw.chromium.launch_persistent_context(
-                profile,
-                executable_path=args.chromium,
-                headless=True,
-                args=CHROMIUM_ARGS,
-                viewport={"width": 1400, "height": 900},
-            )
+        with headless_chromium(args.chromium) as ctx:
             page = ctx.new_page()
             url = f"http://127.0.0.1:{server.port}/viewer"
             if args.replay:
@@ -138,10 +116,8 @@ def main(argv: list[str]) -> int:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(args.out))
             print(f"{args.out}: {page.inner_text('#track-count')} tracks, {page.inner_text('#source')}")
-            ctx.close()
     finally:
         server.stop()
-        shutil.rmtree(profile, ignore_errors=True)
     return 0
 
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -17,6 +16,7 @@ import numpy as np
 import pytest
 
 from occ4m.memory.api import create_app
+from occ4m.memory.browser import CHROMIUM, headless_chromium
 from occ4m.memory.service import HttpServer
 from occ4m.memory.store import MemoryStore
 from occ4m.memory.tracker import Memory
@@ -24,18 +24,6 @@ from occ4m.memory.viewer import viewer_hook
 from occ4m.memory.viewer_replay import ReplayLibrary
 from occ4m.schemas import DetectionFrame
 
-CHROMIUM = Path("/usr/bin/chromium")
-#: Flags that let Chromium start on a machine without network beyond the package registries.
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 WAIT_MS = 20_000
 SHUFFLE = Path(__file__).resolve().parents[3] / "examples" / "shuffle.jsonl"
 
@@ -71,22 +59,8 @@ def browser() -> Iterator[Any]:
         if os.environ.get("OCC4M_SKIP_APT") == "1":
             pytest.skip("no /usr/bin/chromium and OCC4M_SKIP_APT=1 (scripts/setup_system.d/30-chromium.sh)")
         pytest.fail("no /usr/bin/chromium: run scripts/setup_system.d/30-chromium.sh (make setup does)")
-    from playwright.sync_api import sync_playwright
-
-    profile = tempfile.mkdtemp(prefix="occ4m-chromium-")
-    try:
-        with sync_playwright() as pw:
-            context = pw.chromium.launch_persistent_context(
-                profile,
-                executable_path=str(CHROMIUM),
-                headless=True,
-                args=CHROMIUM_ARGS,
-                viewport={"width": 1400, "height": 900},
-            )
-            yield context
-            context.close()
-    finally:
-        shutil.rmtree(profile, ignore_errors=True)
+    with headless_chromium(CHROMIUM) as context:
+        yield context
 
 
 def test_page_replays_an_episode_then_follows_live_snapshots(browser: Any, tmp_path: Path) -> None:
