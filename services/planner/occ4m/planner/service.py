@@ -149,30 +149,24 @@ def _load(path: Path | None) -> Any:
     return json.loads(path.read_text()) if path is not None else {}
 
 
+def _setup(args: argparse.Namespace) -> tuple[PlannerConfig, dict[str, list[float]]]:
+    config = PlannerConfig.model_validate(_load(args.config))
+    data = _load(args.places)
+    try:
+        places = parse_places(data)
+    except ValueError as exc:
+        raise ValueError(f"the places file {args.places} {exc}") from None
+    return config, places
+
+
 def main(argv: Sequence[str]) -> int:
     args = parse_args(argv)
-    transport.configure_logging()
-    try:
-        config = PlannerConfig.model_validate(_load(args.config))
-        data = _load(args.places)
-        try:
-            places = parse_places(data)
-        except ValueError as exc:
-            raise ValueError(f"the places file {args.places} {exc}") from None
-    except (OSError, ValueError) as exc:  # ValidationError and JSONDecodeError are ValueErrors
-        log.error("%s", exc)
-        return 2
-    joined = transport.join(args, log)
-    if joined is None:
-        return 1
-    cfg, session = joined
+    started = transport.start(args, log, _setup)
+    if isinstance(started, int):
+        return started
+    (config, places), cfg, session = started
     service = PlannerService(session, cfg.keys(), config, places)
-    service.declare_alive()
     log.info("planner (%s) serving %s", config.backend, cfg.keys().plan)
-    try:
-        transport.wait_for_signal()
-    finally:
-        service.close()
-        session.close()
+    transport.serve(session, service)
     log.info("planner stopped: %s", dict(service.counts))
     return 0
