@@ -42,6 +42,7 @@ import zenoh
 from pydantic import ValidationError
 
 from occ4m.schemas import CameraFrame, CameraInfo
+from occ4m.validation import explain
 
 log = logging.getLogger("occ4m.transport")
 T = TypeVar("T")
@@ -366,10 +367,7 @@ def decode_header(attachment: bytes | None) -> CameraFrame:
     try:
         return CameraFrame.model_validate_json(attachment)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(x) for x in e['loc']) or '(header)'}: {e['msg']}" for e in exc.errors()[:5]
-        )
-        raise FrameError(f"invalid CameraFrame header: {problems}") from None
+        raise FrameError(f"invalid CameraFrame header: {explain(exc, whole='(header)', limit=5)}") from None
 
 
 def decode_frame(

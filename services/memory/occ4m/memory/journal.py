@@ -23,9 +23,10 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from occ4m.memory.store import MemoryStore, Rejection, Update
-from occ4m.memory.stream import explain, parse_frame
+from occ4m.memory.stream import parse_frame
 from occ4m.memory.tracker import FrameRejected, Memory
 from occ4m.schemas import MemoryConfig
+from occ4m.validation import explain
 
 log = logging.getLogger(__name__)
 

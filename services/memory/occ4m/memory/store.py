@@ -25,6 +25,7 @@ from pydantic import ValidationError
 
 from occ4m.memory.tracker import FrameRejected, Memory
 from occ4m.schemas import DetectionFrame, MemoryConfig, MemoryEvent
+from occ4m.validation import explain
 
 log = logging.getLogger("occ4m.memory.store")
 
@@ -46,13 +47,6 @@ class Update:
 class Rejection:
     reason: str  # "too_large" | "invalid" | "rejected"
     detail: str
-
-
-def _explain(exc: ValidationError) -> str:
-    return "; ".join(
-        f"{'.'.join(str(x) for x in err['loc']) or '(frame)'}: {err['msg']}"
-        for err in exc.errors(include_url=False)[:5]
-    )
 
 
 class MemoryStore:
@@ -82,7 +76,9 @@ class MemoryStore:
         try:
             frame = DetectionFrame.model_validate_json(payload)
         except ValidationError as exc:
-            return self._reject("invalid", f"invalid DetectionFrame: {_explain(exc)}")
+            return self._reject(
+                "invalid", f"invalid DetectionFrame: {explain(exc, whole='(frame)', limit=5)}"
+            )
         return self.ingest_frame(frame, received)
 
     def ingest_frame(self, frame: DetectionFrame, received: float | None = None) -> Update | Rejection:

@@ -8,7 +8,9 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from occ4m import validation
 from occ4m.schemas import DetectionFrame, MemoryConfig
+from occ4m.validation import explain
 
 #: A line longer than this is rejected unread (a frame of 1,024 detections is about 150 kB).
 MAX_LINE_BYTES = 4 * 1024 * 1024
@@ -21,15 +23,6 @@ class BadLine:
 
     def __str__(self) -> str:
         return f"line {self.lineno}: {self.reason}"
-
-
-def explain(exc: ValidationError) -> str:
-    """A validation error in one line: every failing field with its location and message."""
-    parts = []
-    for err in exc.errors(include_url=False):
-        loc = ".".join(str(x) for x in err["loc"]) or "(message)"
-        parts.append(f"{loc}: {err['msg']}")
-    return "; ".join(parts)
 
 
 def parse_frame(data: bytes | str) -> DetectionFrame:
@@ -58,11 +51,4 @@ def read_stream(path: Path) -> Iterator[tuple[int, DetectionFrame | BadLine]]:
 
 def load_config(path: Path | None) -> MemoryConfig:
     """A MemoryConfig from a JSON file (all keys optional); raises ValueError naming what is wrong."""
-    if path is None:
-        return MemoryConfig()
-    try:
-        return MemoryConfig.model_validate_json(path.read_bytes())
-    except OSError as exc:
-        raise ValueError(f"cannot read memory config {path}: {exc.strerror}") from None
-    except ValidationError as exc:
-        raise ValueError(f"invalid memory config {path}: {explain(exc)}") from None
+    return validation.load_config(MemoryConfig, path, "memory config")

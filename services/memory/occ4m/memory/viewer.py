@@ -39,9 +39,9 @@ from fastapi.responses import RedirectResponse, Response, StreamingResponse
 from pydantic import TypeAdapter, ValidationError
 
 from occ4m.memory.store import MemoryStore, Update
-from occ4m.memory.stream import explain
 from occ4m.memory.viewer_replay import ReplayError, ReplayLibrary
 from occ4m.schemas import CameraFrame, Cue, MemoryEvent, MemorySnapshot, Plan
+from occ4m.validation import explain
 
 #: Events kept for a page that connects later (the page shows the newest first).
 VIEWER_EVENTS = 500

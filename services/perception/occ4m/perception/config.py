@@ -10,8 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, Field, ValidationError, model_validator
+from pydantic import BaseModel, Field, model_validator
 
+from occ4m import validation
 from occ4m.schemas.types import CONFIG, Finite, Label
 
 Height = Annotated[float, Field(ge=-5.0, le=5.0, allow_inf_nan=False)]
@@ -131,20 +132,6 @@ class PerceptionConfig(BaseModel):
         return self.support_z + 2.0 * (self.plane_height(label, object_height) - self.support_z)
 
 
-def _explain(exc: ValidationError) -> str:
-    return "; ".join(
-        f"{'.'.join(str(x) for x in err['loc']) or '(config)'}: {err['msg']}"
-        for err in exc.errors(include_url=False)
-    )
-
-
 def load_config(path: Path | None) -> PerceptionConfig:
     """A PerceptionConfig from a JSON file (all keys optional); raises ValueError naming what is wrong."""
-    if path is None:
-        return PerceptionConfig()
-    try:
-        return PerceptionConfig.model_validate_json(path.read_bytes())
-    except OSError as exc:
-        raise ValueError(f"cannot read perception config {path}: {exc.strerror}") from None
-    except ValidationError as exc:
-        raise ValueError(f"invalid perception config {path}: {_explain(exc)}") from None
+    return validation.load_config(PerceptionConfig, path, "perception config")

@@ -18,6 +18,7 @@ from occ4m.perception.detector import Detector, ImageError
 from occ4m.perception.pipeline import Perception
 from occ4m.recording import Episode
 from occ4m.schemas import CameraInfo, DetectionFrame
+from occ4m.validation import explain
 
 
 def object_heights(episode: Episode) -> dict[str, float]:
@@ -66,8 +67,7 @@ def perceive_episode(
 
 
 def _first(exc: ValidationError) -> str:
-    err = exc.errors(include_url=False)[0]
-    return f"invalid calibration: {'.'.join(str(x) for x in err['loc'])}: {err['msg']}"
+    return f"invalid calibration: {explain(exc, whole='(camera)', limit=1)}"
 
 
 def replay_detections(episode: Episode, camera: str = "shoulder") -> Iterator[tuple[int, DetectionFrame]]:
