@@ -5,23 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from occ4m.geometry import look_at
 from occ4m.perception import ImageError, OfflineDetector, Perception, PerceptionConfig
 from occ4m.perception.detector import as_rgb
 from occ4m.perception.offline import parse_phrase
-from occ4m.schemas import CameraInfo
 
 VOCAB = ["red cube", "green cube", "blue cube", "grey cover", "cyan marker", "magenta sign"]
-CAMERA = CameraInfo(
-    name="shoulder",
-    width=224,
-    height=224,
-    K=[[217.8, 0.0, 112.0], [0.0, 217.8, 112.0], [0.0, 0.0, 1.0]],
-    world_to_camera=[
-        [0.0, -1.0, 0.0, 0.06],
-        [-0.8016, 0.0, -0.5978, -0.0361],
-        [0.5978, 0.0, -0.8016, 0.7879],
-    ],
-)
+CAMERA = look_at([0.0, -0.5, 0.6], [0.0, 0.0, 0.0]).to_camera("shoulder")  # any camera over the table
 
 
 @pytest.fixture(scope="module")

@@ -21,24 +21,15 @@ import pytest
 torch = pytest.importorskip("torch")
 transformers = pytest.importorskip("transformers")
 
+from occ4m.geometry import look_at  # noqa: E402
 from occ4m.perception import Perception, PerceptionConfig, Sam3Config  # noqa: E402
 from occ4m.perception.pipeline import build_detector  # noqa: E402
 from occ4m.perception.sam3 import TEXT_LENGTH, ImagePrep, Sam3Detector  # noqa: E402
-from occ4m.schemas import CameraInfo, DetectionFrame  # noqa: E402
+from occ4m.schemas import DetectionFrame  # noqa: E402
 
 SIZE = 112  # the tiny model's input side (a multiple of its 14 px patches)
 MEAN, STD = (0.4, 0.5, 0.6), (0.2, 0.25, 0.5)
-CAMERA = CameraInfo(
-    name="shoulder",
-    width=224,
-    height=224,
-    K=[[217.8, 0.0, 112.0], [0.0, 217.8, 112.0], [0.0, 0.0, 1.0]],
-    world_to_camera=[
-        [0.0, -1.0, 0.0, 0.06],
-        [-0.8016, 0.0, -0.5978, -0.0361],
-        [0.5978, 0.0, -0.8016, 0.7879],
-    ],
-)
+CAMERA = look_at([0.0, -0.5, 0.6], [0.0, 0.0, 0.0]).to_camera("shoulder")  # any camera over the table
 
 
 def tiny_config():
