@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import colorsys
 import itertools
+import re
 from pathlib import Path
 
 import numpy as np
@@ -121,6 +122,21 @@ def test_calibration_projects_objects_onto_their_colour(recordings: Path) -> Non
                     assert s < 0.25 and val < 0.75, where
                 checked += 1
     assert checked > 500
+
+
+PLACE_WORDS = re.compile(r"\btable [A-Z]\b|\b\w+ bin\b")
+
+
+def test_every_place_a_goal_names_is_in_the_episode(recordings: Path) -> None:
+    """A planner knows no layout of its own: every place a goal names ("table B", "left bin") is one of the
+    episode's places (``tables`` and ``fixtures``); only T5 (tables) and T6 (bins) name any."""
+    for ep in _episodes(recordings):
+        named = set(PLACE_WORDS.findall(ep.meta.goal))
+        places = ep.meta.places()
+        assert named <= set(places), (ep.path.name, named, places)
+        assert bool(named) == (ep.meta.task in ("T5", "T6")), (ep.path.name, ep.meta.goal)
+        if ep.meta.task == "T5":
+            assert set(places) == {"table A", "table B"} and places["table A"] != places["table B"]
 
 
 def test_t1_green_cube_vanishes_and_is_the_place_target(recordings: Path) -> None:
@@ -238,9 +254,11 @@ def test_t5_sign_vanishes_and_the_robot_visits_table_b(recordings: Path) -> None
         assert f["object_visible"][last, s] and not f["object_present"][last + 1 :, s].any()
         (tr,) = m.ground_truth["transfers"]
         assert np.allclose(tr["place"]["position"][:2], _xy(ep, ids["sign"], last), atol=1e-4)
-        assert abs(tr["pick"]["position"][1] - 1.6) < 0.3 and abs(_xy(ep, ids["sign"], last)[1]) < 0.3
+        table_a, table_b = m.places()["table A"], m.places()["table B"]
+        assert abs(tr["pick"]["position"][1] - table_b[1]) < 0.3
+        assert abs(_xy(ep, ids["sign"], last)[1] - table_a[1]) < 0.3
         base = f["base_pose"]
-        assert abs(base[:, 1].max() - 1.6) < 1e-3 and np.allclose(base[-1], base[0], atol=1e-4)
+        assert abs(base[:, 1].max() - table_b[1]) < 1e-3 and np.allclose(base[-1], base[0], atol=1e-4)
         assert _first(base[:, 1] > 0.01) > last  # the drive starts after the sign vanished
         # the query cube is seen from table B only
         cube = m.object_index(ids["pick"])
