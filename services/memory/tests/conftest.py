@@ -1,16 +1,19 @@
-"""A stream builder for memory tests: a calibrated camera over a table (`occ4m.geometry.look_at`) and
-frames of labelled points."""
+"""Fixtures of the memory tests: the bundled example stream (`shuffle`), and a stream builder (`stream`):
+a calibrated camera over a table (`occ4m.geometry.look_at`) and frames of labelled points."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from occ4m.geometry import look_at
 from occ4m.schemas import CameraInfo, DetectionFrame
+
+SHUFFLE = Path(__file__).resolve().parents[3] / "examples" / "shuffle.jsonl"
 
 
 @dataclass
@@ -44,3 +47,10 @@ class Stream:
 @pytest.fixture
 def stream() -> Stream:
     return Stream()
+
+
+@pytest.fixture(scope="session")
+def shuffle() -> list[bytes]:
+    """`examples/shuffle.jsonl`: three cubes hidden under three covers that are then shuffled, one JSON
+    DetectionFrame a line."""
+    return [line.encode() for line in SHUFFLE.read_text().splitlines() if line.strip()]

@@ -32,12 +32,8 @@ def store() -> MemoryStore:
 
 @pytest.fixture(scope="module")
 def base_url(store: MemoryStore) -> Iterator[str]:
-    server = HttpServer(create_app(store, auth=TokenAuth(TOKEN)), "127.0.0.1", 0)
-    server.start()
-    try:
-        yield f"http://127.0.0.1:{server.port}"
-    finally:
-        server.stop()
+    with HttpServer(create_app(store, auth=TokenAuth(TOKEN)), "127.0.0.1", 0) as server:
+        yield server.url
 
 
 def fuzz(operation: schemathesis.APIOperation, store: MemoryStore, excluded: list[Any]) -> None:

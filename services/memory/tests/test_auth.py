@@ -28,13 +28,11 @@ def store() -> MemoryStore:
 
 
 def serve(store: MemoryStore, auth: TokenAuth) -> Iterator[httpx.Client]:
-    server = HttpServer(create_app(store, auth=auth), "127.0.0.1", 0)
-    server.start()
-    try:
-        with httpx.Client(base_url=f"http://127.0.0.1:{server.port}", timeout=10) as client:
-            yield client
-    finally:
-        server.stop()
+    with (
+        HttpServer(create_app(store, auth=auth), "127.0.0.1", 0) as server,
+        httpx.Client(base_url=server.url, timeout=10) as client,
+    ):
+        yield client
 
 
 @pytest.fixture

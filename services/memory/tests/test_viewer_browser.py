@@ -19,28 +19,16 @@ from occ4m.memory.api import create_app
 from occ4m.memory.browser import CHROMIUM, headless_chromium
 from occ4m.memory.service import HttpServer
 from occ4m.memory.store import MemoryStore
-from occ4m.memory.tracker import Memory
+from occ4m.memory.stream import replay
 from occ4m.memory.viewer import viewer_hook
 from occ4m.memory.viewer_replay import ReplayLibrary
-from occ4m.schemas import DetectionFrame
 
 WAIT_MS = 20_000
 SHUFFLE = Path(__file__).resolve().parents[3] / "examples" / "shuffle.jsonl"
 
 
-def shuffle_lines() -> list[bytes]:
-    return [line.encode() for line in SHUFFLE.read_text().splitlines() if line.strip()]
-
-
 def _track_count(lines: list[bytes]) -> int:
-    return len(_snapshot(lines)["objects"])
-
-
-def _snapshot(lines: list[bytes]) -> dict[str, Any]:
-    memory = Memory()
-    for line in lines:
-        memory.step(DetectionFrame.model_validate_json(line))
-    return memory.snapshot_dict()
+    return len(replay(lines).snapshot_dict()["objects"])
 
 
 #: True when the glyph of track `id` lies within the circle drawn for its cover.
@@ -63,8 +51,10 @@ def browser() -> Iterator[Any]:
         yield context
 
 
-def test_page_replays_an_episode_then_follows_live_snapshots(browser: Any, tmp_path: Path) -> None:
-    lines = shuffle_lines()
+def test_page_replays_an_episode_then_follows_live_snapshots(
+    shuffle: list[bytes], browser: Any, tmp_path: Path
+) -> None:
+    lines = shuffle
     counts = [_track_count(lines[: i + 1]) for i in range(len(lines))]
     early = next(i for i, c in enumerate(counts) if c != counts[-1])  # a frame before every track appeared
     root = tmp_path / "episodes"
@@ -99,7 +89,7 @@ def test_page_replays_an_episode_then_follows_live_snapshots(browser: Any, tmp_p
         page.select_option("#episode", "shuffle.jsonl")
         page.wait_for_function(f"document.body.dataset.replayIndex === '{len(lines) - 1}'", timeout=WAIT_MS)
         assert page.inner_text("#track-count") == str(counts[-1]) and tracks.count() == counts[-1]
-        final = _snapshot(lines)
+        final = replay(lines).snapshot_dict()
         contained = [o for o in final["objects"] if o["contained_in"]]
         assert page.locator("#map g.track.contained").count() == len(contained) > 0
         for obj in contained:  # drawn inside its cover's circle

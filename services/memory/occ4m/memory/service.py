@@ -123,6 +123,18 @@ class HttpServer:
         self.server.should_exit = True
         self._thread.join(timeout=10)
 
+    @property
+    def url(self) -> str:
+        """`http://host:port` of the running server."""
+        return f"http://{self.server.config.host}:{self.port}"
+
+    def __enter__(self) -> HttpServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="occ4m serve memory", description=__doc__.split("\n\n")[0])

@@ -17,7 +17,7 @@ import bisect
 import json
 import threading
 from collections import OrderedDict
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -26,7 +26,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import TypeAdapter
 
-from occ4m.memory.stream import BadLine, parse_frame, read_stream
+from occ4m.memory.stream import BadLine, parse_lines, read_stream
 from occ4m.memory.tracker import FrameRejected, Memory
 from occ4m.recording import load_episode
 from occ4m.schemas import DetectionFrame, MemoryConfig, MemoryEvent
@@ -175,17 +175,7 @@ def replay_stream(path: Path, config: MemoryConfig | None = None, name: str | No
 def replay_lines(name: str, data: bytes, config: MemoryConfig | None = None) -> EpisodeReplay:
     """Replay a DetectionFrame stream given as bytes (an uploaded `.jsonl`)."""
 
-    def frames() -> Iterator[tuple[int, DetectionFrame | BadLine]]:
-        for lineno, raw in enumerate(data.splitlines(), start=1):
-            line = raw.strip()
-            if not line:
-                continue
-            try:
-                yield lineno, parse_frame(line)
-            except ValueError as exc:
-                yield lineno, BadLine(lineno, str(exc))
-
-    return EpisodeReplay.from_frames(name, SOURCE_STREAM, frames(), config)
+    return EpisodeReplay.from_frames(name, SOURCE_STREAM, parse_lines(data.splitlines()), config)
 
 
 #: Entry-point group of the detection sources a recording folder can be replayed with: "perception" (the
