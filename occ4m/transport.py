@@ -31,7 +31,8 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from types import FrameType
 from typing import Any, Literal, Protocol, TypeVar
@@ -484,6 +485,24 @@ def wait_for_signal(stop: threading.Event | None = None) -> int:
     while not stop.wait(0.5):
         pass
     return got[0] if got else 0
+
+
+@contextmanager
+def loopback_fabric(clients: int, robot: str = DEFAULT_ROBOT) -> Iterator[tuple[Keys, list[zenoh.Session]]]:
+    """A router on a free loopback port and `clients` client sessions joined through it, multicast off
+    (tests, benchmarks): the namespace's keys and the sessions, all closed on exit."""
+    port = free_port()
+    router = TransportConfig.loopback(port, mode="router", robot=robot).open()
+    cfg = TransportConfig.loopback(port, robot=robot)
+    sessions: list[zenoh.Session] = []
+    try:
+        for _ in range(clients):
+            sessions.append(cfg.open())
+        yield cfg.keys(), sessions
+    finally:
+        for session in reversed(sessions):
+            session.close()
+        router.close()
 
 
 def free_port(host: str = "127.0.0.1") -> int:

@@ -22,8 +22,9 @@ import zenoh
 
 from occ4m import transport
 from occ4m.geometry import look_at
+from occ4m.memory.stream import replay
 from occ4m.memory.synthetic import LABELS, scene
-from occ4m.memory.tracker import EVENT_LOG_SIZE, Memory
+from occ4m.memory.tracker import EVENT_LOG_SIZE
 from occ4m.schemas import DetectionFrame
 
 pytestmark = pytest.mark.slow
@@ -59,6 +60,11 @@ class Fabric:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ})
         self.procs.append(proc)
         return proc
+
+    def spawn_memory(self, *args: str) -> tuple[subprocess.Popen[bytes], str]:
+        """The memory service on a free HTTP port: (its process, its base URL)."""
+        port = transport.free_port()
+        return self.spawn("memory", "--port", str(port), *args), f"http://127.0.0.1:{port}"
 
     def wait_alive(self, *services: str, gone: bool = False) -> None:
         ok = self.watcher.wait(services, ALIVE_TIMEOUT, gone=gone)
@@ -119,15 +125,7 @@ class Snapshots:
 
 
 def fold(frames: list[DetectionFrame]) -> bytes:
-    memory = Memory()
-    for f in frames:
-        memory.step(f)
-    return memory.snapshot_json()
-
-
-def memory_args(fabric: Fabric, *extra: str) -> tuple[int, list[str]]:
-    port = transport.free_port()
-    return port, ["--port", str(port), *extra]
+    return replay(frames).snapshot_json()
 
 
 # -- 1. bad input ------------------------------------------------------------------------------------------
@@ -180,8 +178,7 @@ def test_memory_service_survives_10000_malformed_payloads_with_its_history_uncha
     good = [f.model_dump_json() for f in frames]
     config = tmp_path / "memory.json"
     config.write_text(json.dumps({"labels": list(LABELS)}))
-    http_port, args = memory_args(fabric, "--config", str(config))
-    proc = fabric.spawn("memory", *args)
+    proc, http = fabric.spawn_memory("--config", str(config))
     fabric.wait_alive("memory")
     snapshots = Snapshots(fabric)
     publisher = transport.reliable_publisher(fabric.session, fabric.keys.detections)
@@ -198,7 +195,7 @@ def test_memory_service_survives_10000_malformed_payloads_with_its_history_uncha
     after = snapshots.wait_frame(30)
     assert after == fold(frames[:31]) == fabric.history()
     assert proc.poll() is None
-    health = httpx.get(f"http://127.0.0.1:{http_port}/healthz", timeout=10).json()
+    health = httpx.get(f"{http}/healthz", timeout=10).json()
     assert health["frames_rejected"] == n, health
     assert health["frames_accepted"] == 31
     assert set(health["rejected_by_reason"]) <= {"too_large", "invalid", "rejected"}
@@ -211,8 +208,7 @@ def test_memory_service_survives_10000_malformed_payloads_with_its_history_uncha
 def test_kill_9_mid_episode_then_restart_gives_the_byte_equal_snapshot(fabric, tmp_path):
     frames = list(scene(np.random.default_rng(21), 400, push=0.05))
     journal = tmp_path / "memory.db"
-    http_port, args = memory_args(fabric, "--journal", str(journal))
-    proc = fabric.spawn("memory", *args)
+    proc, http = fabric.spawn_memory("--journal", str(journal))
     fabric.wait_alive("memory")
     snapshots = Snapshots(fabric)
     publisher = transport.reliable_publisher(fabric.session, fabric.keys.detections)
@@ -225,8 +221,7 @@ def test_kill_9_mid_episode_then_restart_gives_the_byte_equal_snapshot(fabric, t
     proc.wait(timeout=10)
     fabric.wait_alive("memory", gone=True)
 
-    http_port, args = memory_args(fabric, "--journal", str(journal))
-    fabric.spawn("memory", *args)
+    _, http = fabric.spawn_memory("--journal", str(journal))
     fabric.wait_alive("memory")
     restored = fabric.history()
     k = json.loads(restored)["frame"] + 1
@@ -234,7 +229,7 @@ def test_kill_9_mid_episode_then_restart_gives_the_byte_equal_snapshot(fabric, t
     assert restored == fold(frames[:k])
     if k == 200:
         assert restored == acked
-    health = httpx.get(f"http://127.0.0.1:{http_port}/healthz", timeout=10).json()
+    health = httpx.get(f"{http}/healthz", timeout=10).json()
     assert health["frames_accepted"] == k and health["frames_rejected"] == 0
 
     for f in frames[k:]:  # the episode carries on where the journal left off
@@ -283,7 +278,7 @@ def camera_frame(publisher: zenoh.Publisher, t: float, k: int) -> None:
 def start_loop(fabric: Fabric, tmp_path: Path, journal: Path) -> None:
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"steps": [{"skill": "pick", "target": {"track_id": "obj-0"}}]}))
-    fabric.spawn("memory", *memory_args(fabric, "--journal", str(journal))[1])
+    fabric.spawn_memory("--journal", str(journal))
     fabric.spawn("executor", "--plan", str(plan), "--camera", TINY.name)
     fabric.wait_alive("memory", "executor")
 
@@ -333,7 +328,7 @@ def test_memory_restart_is_picked_up_by_the_executor_which_keeps_its_plan(fabric
     os.kill(memory.pid, signal.SIGKILL)
     memory.wait(timeout=10)
     fabric.wait_alive("memory", gone=True)
-    fabric.spawn("memory", *memory_args(fabric, "--journal", str(journal))[1])
+    fabric.spawn_memory("--journal", str(journal))
     fabric.wait_alive("memory")
     assert fabric.history() == fold(frames[:30])
 
@@ -363,8 +358,7 @@ SOAK_HZ = 200.0
 def test_soak_10000_frames_at_200_hz_bounded_memory_and_no_cue_lost(fabric, tmp_path):
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"steps": [{"skill": "pick", "target": {"track_id": "obj-0"}}]}))
-    http_port, args = memory_args(fabric)
-    memory = fabric.spawn("memory", *args)
+    memory, http = fabric.spawn_memory()
     executor = fabric.spawn("executor", "--plan", str(plan), "--camera", TINY.name)
     fabric.wait_alive("memory", "executor")
     snapshots, cues = Snapshots(fabric), Cues(fabric)
@@ -402,7 +396,7 @@ def test_soak_10000_frames_at_200_hz_bounded_memory_and_no_cue_lost(fabric, tmp_
     # a fixed scene's history stays the size of the scene; the processes do not keep growing
     assert len(json.loads(last)["objects"]) == 6 and set(sizes) == {6}
     # what does grow is the event log (a reappearance per dropout), and it is bounded
-    events = httpx.get(f"http://127.0.0.1:{http_port}/events", timeout=30).json()
+    events = httpx.get(f"{http}/events", timeout=30).json()
     assert len(events) <= EVENT_LOG_SIZE
     for name, series in rss.items():
         growth = series[-1] - series[1]

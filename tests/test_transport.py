@@ -122,56 +122,41 @@ def test_frames_round_trip_and_bad_frames_are_refused_with_a_reason() -> None:
 
 
 def test_perception_service_publishes_a_frame_per_image_and_counts_bad_ones() -> None:
-    port = transport.free_port()
-    router = transport.TransportConfig.loopback(port, mode="router").open()
-    cfg = transport.TransportConfig.loopback(port)
-    per_s, cam_s = cfg.open(), cfg.open()
-    keys = cfg.keys()
-    service = PerceptionService(per_s, keys, Perception(vocabulary=["red cube"]))
-    got: list[DetectionFrame] = []
-    two = threading.Event()
+    with transport.loopback_fabric(2) as (keys, (per_s, cam_s)):
+        service = PerceptionService(per_s, keys, Perception(vocabulary=["red cube"]))
+        got: list[DetectionFrame] = []
+        two = threading.Event()
 
-    def on_detections(sample: zenoh.Sample) -> None:
-        got.append(DetectionFrame.model_validate_json(sample.payload.to_bytes()))
-        if len(got) == 2:
-            two.set()
+        def on_detections(sample: zenoh.Sample) -> None:
+            got.append(DetectionFrame.model_validate_json(sample.payload.to_bytes()))
+            if len(got) == 2:
+                two.set()
 
-    try:
-        cam_s.declare_subscriber(keys.detections, on_detections)
-        with transport.AliveWatcher(cam_s, keys) as watcher:
-            service.declare_alive()
-            assert watcher.wait(["perception"], 10)
-        publisher = transport.reliable_publisher(cam_s, keys.camera_frame("shoulder"))
-        image = np.zeros((48, 64, 3), np.uint8)
-        image[20:30, 25:35] = (220, 20, 20)  # a red square on black
-        payload, attachment = transport.encode_frame(image, CAMERA, 0.0, 0)
-        publisher.put(payload, attachment=attachment)
-        publisher.put(b"\x00" * 10, attachment=attachment)  # truncated: refused, counted
-        publisher.put(payload)  # no header: refused, counted
-        payload, attachment = transport.encode_frame(image, CAMERA, 0.1, 1)
-        publisher.put(payload, attachment=attachment)
-        assert two.wait(20)
-        assert [f.frame for f in got] == [0, 1] and all(f.camera == CAMERA for f in got)
-        assert service.rejected == {"invalid_frame": 2} and service.accepted == 2
-    finally:
-        service.close()
-        for s in (cam_s, per_s, router):
-            s.close()
+        try:
+            cam_s.declare_subscriber(keys.detections, on_detections)
+            with transport.AliveWatcher(cam_s, keys) as watcher:
+                service.declare_alive()
+                assert watcher.wait(["perception"], 10)
+            publisher = transport.reliable_publisher(cam_s, keys.camera_frame("shoulder"))
+            image = np.zeros((48, 64, 3), np.uint8)
+            image[20:30, 25:35] = (220, 20, 20)  # a red square on black
+            payload, attachment = transport.encode_frame(image, CAMERA, 0.0, 0)
+            publisher.put(payload, attachment=attachment)
+            publisher.put(b"\x00" * 10, attachment=attachment)  # truncated: refused, counted
+            publisher.put(payload)  # no header: refused, counted
+            payload, attachment = transport.encode_frame(image, CAMERA, 0.1, 1)
+            publisher.put(payload, attachment=attachment)
+            assert two.wait(20)
+            assert [f.frame for f in got] == [0, 1] and all(f.camera == CAMERA for f in got)
+            assert service.rejected == {"invalid_frame": 2} and service.accepted == 2
+        finally:
+            service.close()
 
 
 def test_liveliness_tokens_come_and_go_with_their_sessions() -> None:
-    port = transport.free_port()
-    router = transport.TransportConfig.loopback(port, mode="router").open()
-    cfg = transport.TransportConfig.loopback(port)
-    a, b = cfg.open(), cfg.open()
-    keys = cfg.keys()
-    try:
-        with transport.AliveWatcher(a, keys) as watcher:
-            token = transport.declare_alive(b, keys, "memory")  # alive while referenced
-            assert watcher.wait(["memory"], 10)
-            b.close()
-            assert watcher.wait(["memory"], 10, gone=True), token
-            assert not transport.wait_alive(a, keys, ["planner"], timeout=0.2)
-    finally:
-        a.close()
-        router.close()
+    with transport.loopback_fabric(2) as (keys, (a, b)), transport.AliveWatcher(a, keys) as watcher:
+        token = transport.declare_alive(b, keys, "memory")  # alive while referenced
+        assert watcher.wait(["memory"], 10)
+        b.close()
+        assert watcher.wait(["memory"], 10, gone=True), token
+        assert not transport.wait_alive(a, keys, ["planner"], timeout=0.2)

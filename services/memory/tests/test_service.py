@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import threading
 from collections.abc import Iterator
-from pathlib import Path
 
 import httpx
 import pytest
@@ -15,21 +14,8 @@ from occ4m import transport
 from occ4m.memory.api import create_app
 from occ4m.memory.service import HttpServer, MemoryService
 from occ4m.memory.store import MemoryStore, Rejection, Update
-from occ4m.memory.tracker import Memory
-from occ4m.schemas import DetectionFrame, MemorySnapshot
-
-SHUFFLE = Path(__file__).resolve().parents[3] / "examples" / "shuffle.jsonl"
-
-
-def shuffle_lines() -> list[bytes]:
-    return [line.encode() for line in SHUFFLE.read_text().splitlines() if line.strip()]
-
-
-def replayed(lines: list[bytes]) -> bytes:
-    memory = Memory()
-    for line in lines:
-        memory.step(DetectionFrame.model_validate_json(line))
-    return memory.snapshot_json()
+from occ4m.memory.stream import replay
+from occ4m.schemas import MemorySnapshot
 
 
 @pytest.fixture
@@ -39,17 +25,17 @@ def store() -> MemoryStore:
 
 @pytest.fixture
 def http(store: MemoryStore) -> Iterator[httpx.Client]:
-    server = HttpServer(create_app(store), "127.0.0.1", 0)
-    server.start()
-    try:
-        with httpx.Client(base_url=f"http://127.0.0.1:{server.port}", timeout=10) as client:
-            yield client
-    finally:
-        server.stop()
+    with (
+        HttpServer(create_app(store), "127.0.0.1", 0) as server,
+        httpx.Client(base_url=server.url, timeout=10) as client,
+    ):
+        yield client
 
 
-def test_store_counts_bad_inputs_and_leaves_the_memory_unchanged(store: MemoryStore) -> None:
-    lines = shuffle_lines()
+def test_store_counts_bad_inputs_and_leaves_the_memory_unchanged(
+    shuffle: list[bytes], store: MemoryStore
+) -> None:
+    lines = shuffle
     assert isinstance(store.ingest(lines[1]), Update)
     before = store.snapshot_json()
     bad = [b"not json", b'{"t": 1.0}', json.dumps({**json.loads(lines[0]), "frame": -1}).encode(), lines[0]]
@@ -63,7 +49,9 @@ def test_store_counts_bad_inputs_and_leaves_the_memory_unchanged(store: MemorySt
     assert stats["rejected_by_reason"] == {"invalid": 3, "rejected": 1}
 
 
-def test_store_calls_update_hooks_in_order_and_survives_a_failing_hook(store: MemoryStore) -> None:
+def test_store_calls_update_hooks_in_order_and_survives_a_failing_hook(
+    shuffle: list[bytes], store: MemoryStore
+) -> None:
     seen: list[int] = []
     store.on_update.append(lambda u: seen.append(u.frame.frame))
 
@@ -71,20 +59,22 @@ def test_store_calls_update_hooks_in_order_and_survives_a_failing_hook(store: Me
         raise RuntimeError(f"hook failed at frame {update.frame.frame}")
 
     store.on_update.append(failing)
-    for line in shuffle_lines()[:5]:
+    for line in shuffle[:5]:
         store.ingest(line)
     assert seen == [0, 1, 2, 3, 4]
     assert store.hook_errors == 5
 
 
-def test_http_serves_history_objects_events_and_health(store: MemoryStore, http: httpx.Client) -> None:
+def test_http_serves_history_objects_events_and_health(
+    shuffle: list[bytes], store: MemoryStore, http: httpx.Client
+) -> None:
     assert http.get("/history").json() == {"t": None, "frame": None, "objects": []}
-    lines = shuffle_lines()
+    lines = shuffle
     for line in lines:
         store.ingest(line)
     response = http.get("/history")
     assert response.headers["content-type"] == "application/json"
-    assert response.content == replayed(lines)
+    assert response.content == replay(lines).snapshot_json()
     snapshot = MemorySnapshot.model_validate_json(response.content)
     first = snapshot.objects[0]
     assert http.get(f"/objects/{first.id}").json() == first.model_dump(mode="json")
@@ -102,9 +92,9 @@ def test_http_serves_history_objects_events_and_health(store: MemoryStore, http:
 
 
 def test_http_answers_the_planners_memory_queries_on_the_live_history(
-    store: MemoryStore, http: httpx.Client
+    shuffle: list[bytes], store: MemoryStore, http: httpx.Client
 ) -> None:
-    for line in shuffle_lines():
+    for line in shuffle:
         store.ingest(line)
     snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())
     red = next(o for o in snapshot.objects if o.label == "red cube")
@@ -119,9 +109,9 @@ def test_http_answers_the_planners_memory_queries_on_the_live_history(
 
 
 def test_http_query_on_a_place_is_judged_by_the_callers_places(
-    store: MemoryStore, http: httpx.Client
+    shuffle: list[bytes], store: MemoryStore, http: httpx.Client
 ) -> None:
-    for line in shuffle_lines():
+    for line in shuffle:
         store.ingest(line)
     snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())
     covers = sorted((o for o in snapshot.objects if o.label == "grey cover"), key=lambda o: o.position[0])
@@ -142,46 +132,40 @@ def test_http_query_on_a_place_is_judged_by_the_callers_places(
     assert {"on", "places"} <= set(spec["function"]["parameters"]["properties"])
 
 
-def test_memory_service_over_zenoh_matches_the_in_process_replay() -> None:
-    port = transport.free_port()
-    router = transport.TransportConfig.loopback(port, mode="router").open()
-    memory_session = transport.TransportConfig.loopback(port).open()
-    client = transport.TransportConfig.loopback(port).open()
-    keys = transport.Keys("robot7")
-    store = MemoryStore()
-    service = MemoryService(memory_session, keys, store)
-    lines = shuffle_lines()
-    snapshots: list[bytes] = []
-    events: list[dict[str, object]] = []
-    done = threading.Event()
+def test_memory_service_over_zenoh_matches_the_in_process_replay(shuffle: list[bytes]) -> None:
+    with transport.loopback_fabric(2, robot="robot7") as (keys, (memory_session, client)):
+        store = MemoryStore()
+        service = MemoryService(memory_session, keys, store)
+        lines = shuffle
+        snapshots: list[bytes] = []
+        events: list[dict[str, object]] = []
+        done = threading.Event()
 
-    def on_snapshot(sample: object) -> None:
-        snapshots.append(sample.payload.to_bytes())  # type: ignore[attr-defined]
-        if len(snapshots) >= len(lines):
-            done.set()
+        def on_snapshot(sample: object) -> None:
+            snapshots.append(sample.payload.to_bytes())  # type: ignore[attr-defined]
+            if len(snapshots) >= len(lines):
+                done.set()
 
-    try:
-        client.declare_subscriber(keys.snapshot, on_snapshot)
-        client.declare_subscriber(keys.events, lambda s: events.append(json.loads(s.payload.to_bytes())))
-        with transport.AliveWatcher(client, keys) as watcher:
-            service.declare_alive()
-            assert watcher.wait(["memory"], timeout=10)
-        publisher = transport.reliable_publisher(client, keys.detections)
-        publisher.put(b'{"t": "soon"}')  # rejected and counted, the service carries on
-        for line in lines:
-            publisher.put(line)
-        assert done.wait(20), f"got {len(snapshots)} of {len(lines)} snapshots"
-        expected = replayed(lines)
-        assert snapshots[-1] == expected
-        [reply] = list(client.get(keys.history))
-        assert reply.ok is not None and reply.ok.payload.to_bytes() == expected
-        assert [e["seq"] for e in events] == list(range(len(store.events_since(0))))
-        assert store.stats()["rejected_by_reason"] == {"invalid": 1}
-        done.clear()
-        store.reset()  # a new episode: subscribers see the empty history at once
-        assert done.wait(10)
-        assert json.loads(snapshots[-1]) == {"t": None, "frame": None, "objects": []}
-    finally:
-        service.close()
-        for session in (client, memory_session, router):
-            session.close()
+        try:
+            client.declare_subscriber(keys.snapshot, on_snapshot)
+            client.declare_subscriber(keys.events, lambda s: events.append(json.loads(s.payload.to_bytes())))
+            with transport.AliveWatcher(client, keys) as watcher:
+                service.declare_alive()
+                assert watcher.wait(["memory"], timeout=10)
+            publisher = transport.reliable_publisher(client, keys.detections)
+            publisher.put(b'{"t": "soon"}')  # rejected and counted, the service carries on
+            for line in lines:
+                publisher.put(line)
+            assert done.wait(20), f"got {len(snapshots)} of {len(lines)} snapshots"
+            expected = replay(lines).snapshot_json()
+            assert snapshots[-1] == expected
+            [reply] = list(client.get(keys.history))
+            assert reply.ok is not None and reply.ok.payload.to_bytes() == expected
+            assert [e["seq"] for e in events] == list(range(len(store.events_since(0))))
+            assert store.stats()["rejected_by_reason"] == {"invalid": 1}
+            done.clear()
+            store.reset()  # a new episode: subscribers see the empty history at once
+            assert done.wait(10)
+            assert json.loads(snapshots[-1]) == {"t": None, "frame": None, "objects": []}
+        finally:
+            service.close()

@@ -23,23 +23,12 @@ from occ4m import transport
 from occ4m.memory.api import create_app
 from occ4m.memory.service import HttpServer
 from occ4m.memory.store import MemoryStore
-from occ4m.memory.tracker import Memory
+from occ4m.memory.stream import replay
 from occ4m.memory.viewer import ViewerHub, replay_roots_from_env, subscribe_zenoh, viewer_hook
 from occ4m.memory.viewer_replay import ReplayLibrary, replay_recording
-from occ4m.schemas import DetectionFrame
+from occ4m.recording import EpisodeMeta, list_episodes, load_episode, save_episode
 
 SHUFFLE = Path(__file__).resolve().parents[3] / "examples" / "shuffle.jsonl"
-
-
-def shuffle_lines() -> list[bytes]:
-    return [line.encode() for line in SHUFFLE.read_text().splitlines() if line.strip()]
-
-
-def memory_after(lines: list[bytes]) -> Memory:
-    memory = Memory()
-    for line in lines:
-        memory.step(DetectionFrame.model_validate_json(line))
-    return memory
 
 
 @dataclass
@@ -62,14 +51,8 @@ def episodes(tmp_path: Path) -> Path:
 def viewer(episodes: Path) -> Iterator[Viewer]:
     store = MemoryStore()
     app = create_app(store, on_startup=[viewer_hook(ReplayLibrary([episodes]))])
-    server = HttpServer(app, "127.0.0.1", 0)
-    server.start()
-    base = f"http://127.0.0.1:{server.port}"
-    try:
-        with httpx.Client(base_url=base, timeout=10) as http:
-            yield Viewer(store, app.state.viewer_hub, http, base)
-    finally:
-        server.stop()
+    with HttpServer(app, "127.0.0.1", 0) as server, httpx.Client(base_url=server.url, timeout=10) as http:
+        yield Viewer(store, app.state.viewer_hub, http, server.url)
 
 
 def wait_matching(publisher: object, timeout: float = 10.0) -> bool:
@@ -113,15 +96,17 @@ def test_viewer_page_and_its_assets_ship_in_the_package(viewer: Viewer) -> None:
     assert viewer.http.get("/viewer/static/secret.txt").status_code == 404
 
 
-def test_replayed_frame_is_the_memory_after_folding_the_first_frames(viewer: Viewer) -> None:
-    lines = shuffle_lines()
+def test_replayed_frame_is_the_memory_after_folding_the_first_frames(
+    shuffle: list[bytes], viewer: Viewer
+) -> None:
+    lines = shuffle
     [entry] = viewer.http.get("/viewer/replay/episodes").json()
     assert entry["name"] == "shuffle.jsonl" and entry["kind"] == "stream"
     for index in (0, len(lines) // 2, len(lines) - 1):
         body = viewer.http.get("/viewer/replay/frame", params={"name": "shuffle.jsonl", "index": index})
         assert body.status_code == 200
         data = body.json()
-        memory = memory_after(lines[: index + 1])
+        memory = replay(lines[: index + 1])
         assert data["snapshot"] == json.loads(memory.snapshot_json())
         assert data["n_frames"] == len(lines) and data["index"] == index
         assert [e["seq"] for e in data["events"]] == [e.seq for e in memory.events_since(0)]
@@ -139,8 +124,8 @@ def test_replay_refuses_unknown_episodes_and_indices_out_of_range(viewer: Viewer
     assert get("/viewer/replay/frame", params={"name": "shuffle.jsonl", "index": "x"}).status_code == 422
 
 
-def test_uploaded_stream_is_replayed_and_its_bad_lines_reported(viewer: Viewer) -> None:
-    lines = shuffle_lines()
+def test_uploaded_stream_is_replayed_and_its_bad_lines_reported(shuffle: list[bytes], viewer: Viewer) -> None:
+    lines = shuffle
     body = b"\n".join([*lines[:4], b'{"t": "soon"}', lines[2], *lines[4:]])
     summary = viewer.http.post(
         "/viewer/replay/upload", params={"filename": "mine.jsonl"}, content=body
@@ -148,7 +133,7 @@ def test_uploaded_stream_is_replayed_and_its_bad_lines_reported(viewer: Viewer) 
     assert summary["n_frames"] == len(lines) and summary["n_rejected"] == 2
     last = viewer.http.get("/viewer/replay/frame", params={"name": summary["name"], "index": len(lines) - 1})
     data = last.json()
-    assert data["snapshot"] == json.loads(memory_after(lines).snapshot_json())
+    assert data["snapshot"] == json.loads(replay(lines).snapshot_json())
     assert any("line 5" in r for r in data["rejected"]) and any(
         "time goes backwards" in r for r in data["rejected"]
     )
@@ -156,11 +141,8 @@ def test_uploaded_stream_is_replayed_and_its_bad_lines_reported(viewer: Viewer) 
     assert empty.status_code == 422 and "no frame" in empty.json()["detail"]
 
 
-def _synthetic_recording(path: Path) -> Path:
+def _synthetic_recording(path: Path, camera: dict[str, object]) -> Path:
     """A 6-frame recording: a red cube that stays in view, a blue cube that leaves the view at frame 3."""
-    from occ4m.recording import EpisodeMeta, save_episode
-
-    camera = json.loads(shuffle_lines()[0])["camera"]
     n, rng = 6, np.random.default_rng(0)
     poses = np.zeros((n, 2, 7))
     poses[:, 0, :3] = [-0.1, 0.0, 0.02]
@@ -200,8 +182,10 @@ def _synthetic_recording(path: Path) -> Path:
     return save_episode(path, meta, frames, end_state={})
 
 
-def test_recording_folder_replay_shows_its_camera_images(viewer: Viewer, episodes: Path) -> None:
-    folder = _synthetic_recording(episodes / "T1_0")
+def test_recording_folder_replay_shows_its_camera_images(
+    shuffle: list[bytes], viewer: Viewer, episodes: Path
+) -> None:
+    folder = _synthetic_recording(episodes / "T1_0", json.loads(shuffle[0])["camera"])
     library = ReplayLibrary([episodes], detections="ground_truth")
     replay = library.get("T1_0")
     assert replay.source == "ground truth" and replay.n_frames == 6 and replay.goal == "pick up the blue cube"
@@ -218,8 +202,8 @@ def test_recording_folder_replay_shows_its_camera_images(viewer: Viewer, episode
     assert np.array_equal(decoded, replay_recording(folder, detections="ground_truth").images[4])  # type: ignore[index]
 
 
-def test_store_updates_reach_a_connected_page_over_sse(viewer: Viewer) -> None:
-    lines = shuffle_lines()
+def test_store_updates_reach_a_connected_page_over_sse(shuffle: list[bytes], viewer: Viewer) -> None:
+    lines = shuffle
     viewer.store.ingest(lines[0])
     with viewer.http.stream("GET", "/viewer/stream") as response:
         assert response.headers["content-type"].startswith("text/event-stream")
@@ -243,9 +227,11 @@ def test_store_updates_reach_a_connected_page_over_sse(viewer: Viewer) -> None:
         assert json.loads(data)["events"] == []
 
 
-def test_bad_camera_frames_cues_and_plans_are_counted_and_never_shown(viewer: Viewer) -> None:
+def test_bad_camera_frames_cues_and_plans_are_counted_and_never_shown(
+    shuffle: list[bytes], viewer: Viewer
+) -> None:
     hub = viewer.hub
-    camera = json.loads(shuffle_lines()[0])["camera"]
+    camera = json.loads(shuffle[0])["camera"]
     assert not hub.publish_cue(b"{not json")
     assert not hub.publish_cue({"step": 0, "skill": "fly"})
     assert not hub.publish_camera({"t": 0.0, "frame": 0, "camera": camera}, b"GIF89a")
@@ -263,57 +249,51 @@ def test_bad_camera_frames_cues_and_plans_are_counted_and_never_shown(viewer: Vi
     }
 
 
-def test_camera_frames_and_cues_arrive_over_zenoh(viewer: Viewer) -> None:
-    port = transport.free_port()
-    router = transport.TransportConfig.loopback(port, mode="router").open()
-    memory_side = transport.TransportConfig.loopback(port).open()
-    robot_side = transport.TransportConfig.loopback(port).open()
-    keys = transport.Keys("robot3")
-    subscribers = subscribe_zenoh(memory_side, viewer.hub, keys.camera_frame(), keys.cue)
-    try:
-        camera = json.loads(shuffle_lines()[0])["camera"]
-        rgb = np.zeros((224, 224, 3), np.uint8)
-        rgb[50:90, 100:140] = (255, 0, 0)
-        header = json.dumps({"t": 0.5, "frame": 5, "camera": camera, "encoding": "rgb8"})
-        cue = {
-            "step": 1,
-            "skill": "pick",
-            "target": {"track_id": "obj-2"},
-            "world_point": [0.0, 0.0, 0.02],
-            "pixel": [120.0, 70.0],
-            "in_view": True,
-            "camera": "shoulder",
-            "t": 0.5,
-            "frame": 5,
-            "seq": 3,
-            "plan": {
-                "steps": [
-                    {"skill": "navigate", "target": {"point": [0.1, 0.0, 0.0]}},
-                    {"skill": "pick", "target": {"track_id": "obj-2"}},
-                ]
-            },
-        }  # fmt: skip  -- a cue may carry its plan as an extra field
-        frames = transport.reliable_publisher(robot_side, keys.camera_frame("shoulder"))
-        cues = transport.reliable_publisher(robot_side, keys.cue)
-        assert wait_matching(frames) and wait_matching(cues)
-        frames.put(rgb.tobytes(), attachment=header)
-        frames.put(b"no header")  # counted as rejected: a camera sample needs its CameraFrame attachment
-        cues.put(json.dumps(cue))
-        assert viewer.hub.wait_until(
-            lambda: viewer.hub.image_png("shoulder") is not None and viewer.hub.rejected["camera"] == 1
-            and b'"seq":3' in viewer.hub.state_json(), 10,
-        )  # fmt: skip
-        png = viewer.http.get("/viewer/camera/shoulder.png").content
-        decoded = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
-        assert np.array_equal(decoded, rgb)
-        state = viewer.http.get("/viewer/state").json()
-        assert state["cue"]["pixel"] == [120.0, 70.0] and state["images"][0]["frame"] == 5
-        assert [step["skill"] for step in state["plan"]["steps"]] == ["navigate", "pick"]
-    finally:
-        for sub in subscribers:
-            sub.undeclare()
-        for session in (robot_side, memory_side, router):
-            session.close()
+def test_camera_frames_and_cues_arrive_over_zenoh(shuffle: list[bytes], viewer: Viewer) -> None:
+    with transport.loopback_fabric(2, robot="robot3") as (keys, (memory_side, robot_side)):
+        subscribers = subscribe_zenoh(memory_side, viewer.hub, keys.camera_frame(), keys.cue)
+        try:
+            camera = json.loads(shuffle[0])["camera"]
+            rgb = np.zeros((224, 224, 3), np.uint8)
+            rgb[50:90, 100:140] = (255, 0, 0)
+            header = json.dumps({"t": 0.5, "frame": 5, "camera": camera, "encoding": "rgb8"})
+            cue = {
+                "step": 1,
+                "skill": "pick",
+                "target": {"track_id": "obj-2"},
+                "world_point": [0.0, 0.0, 0.02],
+                "pixel": [120.0, 70.0],
+                "in_view": True,
+                "camera": "shoulder",
+                "t": 0.5,
+                "frame": 5,
+                "seq": 3,
+                "plan": {
+                    "steps": [
+                        {"skill": "navigate", "target": {"point": [0.1, 0.0, 0.0]}},
+                        {"skill": "pick", "target": {"track_id": "obj-2"}},
+                    ]
+                },
+            }  # fmt: skip  -- a cue may carry its plan as an extra field
+            frames = transport.reliable_publisher(robot_side, keys.camera_frame("shoulder"))
+            cues = transport.reliable_publisher(robot_side, keys.cue)
+            assert wait_matching(frames) and wait_matching(cues)
+            frames.put(rgb.tobytes(), attachment=header)
+            frames.put(b"no header")  # counted as rejected: a camera sample needs its CameraFrame attachment
+            cues.put(json.dumps(cue))
+            assert viewer.hub.wait_until(
+                lambda: viewer.hub.image_png("shoulder") is not None and viewer.hub.rejected["camera"] == 1
+                and b'"seq":3' in viewer.hub.state_json(), 10,
+            )  # fmt: skip
+            png = viewer.http.get("/viewer/camera/shoulder.png").content
+            decoded = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+            assert np.array_equal(decoded, rgb)
+            state = viewer.http.get("/viewer/state").json()
+            assert state["cue"]["pixel"] == [120.0, 70.0] and state["images"][0]["frame"] == 5
+            assert [step["skill"] for step in state["plan"]["steps"]] == ["navigate", "pick"]
+        finally:
+            for sub in subscribers:
+                sub.undeclare()
 
 
 def test_replay_folders_come_from_the_environment(episodes: Path, tmp_path: Path) -> None:
@@ -325,7 +305,9 @@ def test_replay_folders_come_from_the_environment(episodes: Path, tmp_path: Path
     assert replay_roots_from_env({}) == []
 
 
-def test_memory_service_process_serves_the_viewer_fed_over_zenoh(episodes: Path) -> None:
+def test_memory_service_process_serves_the_viewer_fed_over_zenoh(
+    shuffle: list[bytes], episodes: Path
+) -> None:
     """`occ4m serve memory` (what `occ4m up` launches): the viewer is at /viewer, its push channel follows
     the detections the service folds in, and camera frames (with depth after the colour bytes) arrive."""
     port, http_port = transport.free_port(), transport.free_port()
@@ -354,7 +336,7 @@ def test_memory_service_process_serves_the_viewer_fed_over_zenoh(episodes: Path)
             assert [e["name"] for e in http.get("/viewer/replay/episodes").json()] == ["shuffle.jsonl"]
             messages = sse_messages(response)
             assert next(messages)[0] == "state"
-            camera = json.loads(shuffle_lines()[0])["camera"]
+            camera = json.loads(shuffle[0])["camera"]
             rgb = np.zeros((224, 224, 3), np.uint8)
             rgb[:, :112] = (0, 128, 255)
             ok, depth = cv2.imencode(".png", np.full((224, 224), 700, np.uint16))
@@ -369,11 +351,11 @@ def test_memory_service_process_serves_the_viewer_fed_over_zenoh(episodes: Path)
             assert np.array_equal(
                 cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1], rgb
             )
-            lines = shuffle_lines()[:3]
+            lines = shuffle[:3]
             for line in lines:
                 detections.put(line)
             last = next(d for k, d in messages if k == "snapshot" and json.loads(d)["frame"] == 2)
-            assert json.loads(last) == json.loads(memory_after(lines).snapshot_json())
+            assert json.loads(last) == json.loads(replay(lines).snapshot_json())
     finally:
         proc.terminate()
         _, err = proc.communicate(timeout=20)
@@ -388,8 +370,6 @@ def test_recorded_shuffle_replays_with_every_hidden_cube_inside_a_cover(recordin
     """A recorded T4 episode (cubes covered, then the covers shuffled), replayed from its folder with
     ground-truth detections: at the last frame each cube the recording says was covered is contained in a
     cover, and every frame's camera image is served."""
-    from occ4m.recording import list_episodes, load_episode
-
     library = ReplayLibrary([recordings], detections="ground_truth")
     app = create_app(MemoryStore(), on_startup=[viewer_hook(library)])
     server = HttpServer(app, "127.0.0.1", 0)
