@@ -24,6 +24,7 @@ import zenoh
 
 from occ4m import transport
 from occ4m.recording import Episode, episode_dir, load_episode
+from occ4m.sim.record import record_many
 
 log = logging.getLogger("occ4m.sim.service")
 
@@ -86,8 +87,6 @@ def resolve_episode(args: argparse.Namespace) -> Episode:
         raise ValueError("give --episode DIR, or --task (and --seed) to record one")
     path = episode_dir(args.cache, args.task, args.seed)
     if not (path / "episode.json").exists():
-        from occ4m.sim.record import record_many
-
         log.info("recording %s seed %d into %s (first use)", args.task, args.seed, args.cache)
         record_many([args.task], [args.seed], args.cache, jobs=1, progress=True)
     return load_episode(path)
