@@ -204,3 +204,15 @@ def list_episodes(out: str | Path, task: str | None = None) -> list[Path]:
         return t, int(s) if s.isdigit() else -1
 
     return sorted(found, key=key)
+
+
+def resolve_frame_constraint(constraint: Any, num_frames: int) -> int | None:
+    """A ground-truth or plan frame constraint (null, ``"final"`` or a frame index, paper Appendix C) as a
+    frame index of an episode of ``num_frames`` frames; None means any frame. ValueError names a bad one."""
+    if constraint is None:
+        return None
+    if constraint == "final":
+        return num_frames - 1
+    if isinstance(constraint, int) and not isinstance(constraint, bool) and 0 <= constraint < num_frames:
+        return constraint
+    raise ValueError(f"bad frame constraint {constraint!r}: null, 'final' or a frame index < {num_frames}")

@@ -10,7 +10,6 @@ another configuration is recomputed.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -23,37 +22,20 @@ from typing import Any
 
 from tqdm import tqdm
 
-import occ4m.sim
 from occ4m.eval.e2e import executor_available, run_e2e
 from occ4m.eval.methods import MethodOutput, RunConfig, Runner, get_method
 from occ4m.eval.metrics import Decision, MemoryScore, MetricConfig, memory_success
 from occ4m.recording import episode_dir, load_episode
-from occ4m.sim.record import record_many
+from occ4m.sim.record import record_many, source_hash
 
 #: ``{method: {task: {seed: result record}}}``
 Results = dict[str, dict[str, dict[int, dict[str, Any]]]]
 
 
-#: sim modules that take no part in recording (as in the root conftest): editing them keeps the cache
-NOT_RECORDED = {"oracle.py", "motion.py", "service.py"}
-
-
-def sim_source_hash() -> str:
-    """Hash of the sim's source: recordings made by other sim code are not reused."""
-    root = Path(next(iter(occ4m.sim.__path__)))
-    h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        if path.name in NOT_RECORDED:
-            continue
-        h.update(path.relative_to(root).as_posix().encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()[:16]
-
-
 def default_recordings() -> Path:
     """``$OCC4M_CACHE/recordings/<sim hash>`` (``OCC4M_CACHE`` defaults to ``./.cache``)."""
     base = Path(os.environ.get("OCC4M_CACHE", ".cache"))
-    return base / "recordings" / sim_source_hash()
+    return base / "recordings" / source_hash()
 
 
 @dataclass

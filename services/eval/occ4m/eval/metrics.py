@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from occ4m.recording import EpisodeMeta
+from occ4m.recording import EpisodeMeta, resolve_frame_constraint
 
 
 @dataclass(frozen=True)
@@ -113,18 +113,10 @@ def _judge(errors: list[float], cfg: MetricConfig, problems: list[str]) -> Memor
     return MemoryScore(True, e, "ok")
 
 
-def _required_frame(spec: Any, num_frames: int) -> int | None:
-    if spec is None:
-        return None
-    if spec == "final":
-        return num_frames - 1
-    return int(spec)
-
-
 def _frame_problems(pred: PredictedTransfer, constraints: Mapping[str, Any], num_frames: int) -> list[str]:
     out = []
     for key in ("pick_frame", "place_frame"):
-        need = _required_frame(constraints.get(key), num_frames)
+        need = resolve_frame_constraint(constraints.get(key), num_frames)
         got = getattr(pred, key)
         if need is not None and got is not None and int(got) != need:
             out.append(f"{key} {got} but the task requires frame {need}")

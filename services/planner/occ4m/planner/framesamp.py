@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from occ4m.geometry import Calibration, back_project_to_plane
 from occ4m.planner.errors import BackendError, PlanningError
 from occ4m.planner.llm import ChatModel, Image, Part, parse_json
+from occ4m.recording import resolve_frame_constraint
 from occ4m.schemas import CameraInfo, Plan, PlanStep, Target
 
 #: Normalised image coordinates: [0, NORM] spans the image from edge to edge (Appendix C).
@@ -137,13 +138,10 @@ def sample_frames(num_frames: int, k: int | None, required: Sequence[int] = ()) 
 
 def resolve_constraint(constraint: FrameConstraint, num_frames: int) -> int | None:
     """A frame constraint (null, "final" or an index) as a frame index (None: any frame)."""
-    if constraint is None:
-        return None
-    if constraint == "final":
-        return num_frames - 1
-    if isinstance(constraint, int) and not isinstance(constraint, bool) and 0 <= constraint < num_frames:
-        return constraint
-    raise PlanningError(f"bad frame constraint {constraint!r}: null, 'final' or a frame index < {num_frames}")
+    try:
+        return resolve_frame_constraint(constraint, num_frames)
+    except ValueError as exc:
+        raise PlanningError(str(exc)) from None
 
 
 # -- prompt -------------------------------------------------------------------------------------------------

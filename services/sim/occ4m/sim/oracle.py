@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from occ4m.geometry import Calibration, in_image, project_points
-from occ4m.recording import Episode
+from occ4m.recording import Episode, resolve_frame_constraint
 from occ4m.schemas import CameraInfo, Detection, DetectionFrame
 
 
@@ -122,24 +122,14 @@ class TransferTarget:
         return asdict(self)
 
 
-def _frame_index(constraint: Any, num_frames: int) -> int | None:
-    if constraint is None:
-        return None
-    if constraint == "final":
-        return num_frames - 1
-    if isinstance(constraint, int) and 0 <= constraint < num_frames:
-        return constraint
-    raise ValueError(f"bad frame constraint {constraint!r} (null, 'final' or a frame index < {num_frames})")
-
-
 def ground_truth_points(episode: Episode) -> list[TransferTarget]:
     """The ground-truth pick and place points of every required transfer, in plan order (episode.json's
     ``ground_truth.transfers``), with the frame constraints resolved to frame indices."""
     gt = episode.meta.ground_truth
     n = episode.num_frames
     fc = gt.get("frame_constraints", {})
-    pick_frame = _frame_index(fc.get("pick_frame"), n)
-    place_frame = _frame_index(fc.get("place_frame"), n)
+    pick_frame = resolve_frame_constraint(fc.get("pick_frame"), n)
+    place_frame = resolve_frame_constraint(fc.get("place_frame"), n)
     pick_only = gt.get("scored") == "pick"
     out: list[TransferTarget] = []
     for tr in gt["transfers"]:
