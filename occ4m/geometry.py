@@ -66,9 +66,9 @@ def look_at(
     horizontal (world +x when looking straight down). Focal length `f` pixels (default width / 2, a 90 deg
     horizontal field of view), principal point at the image centre.
 
-    >>> cam = look_at([0.0, 0.0, 0.8], [0.0, 0.0, 0.0], width=64, height=48)
-    >>> reproject([0.0, 0.0, 0.0], cam).pixel.tolist()
-    [32.0, 24.0]
+    >>> above = look_at([0.0, 0.0, 0.8], [0.0, 0.0, 0.0], width=64, height=48, f=50.0)
+    >>> reproject([0.1, 0.0, 0.0], above).pixel.round(6).tolist()  # 10 cm along world x: to the right
+    [38.25, 24.0]
     """
     eye_v, target_v = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
     z = target_v - eye_v

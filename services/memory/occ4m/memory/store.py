@@ -132,12 +132,8 @@ class MemoryStore:
 
     @property
     def memory(self) -> Memory:
-        """The core itself; hold `lock` while reading it from another thread."""
+        """The core itself, for a reader in the thread that feeds the store (tests, tools)."""
         return self._memory
-
-    @property
-    def lock(self) -> threading.Lock:
-        return self._lock
 
     def snapshot_json(self) -> bytes:
         """The current MemorySnapshot, serialised once per accepted frame."""

@@ -268,11 +268,6 @@ class ViewerHub:
             im = self._images.get(camera)
         return None if im is None else im.png
 
-    @property
-    def n_subscribers(self) -> int:
-        with self._lock:
-            return len(self._subscribers)
-
     async def subscribe(self) -> AsyncIterator[bytes]:
         """SSE messages for one page: first `state` (everything so far), then every change."""
         loop = asyncio.get_running_loop()
