@@ -218,7 +218,7 @@ def test_without_re_grounding_the_perturbed_pick_misses(env, recordings):
     """The contrast: a cue frozen at the planned place (no chunk-boundary re-grounding) grasps nothing."""
     import math
 
-    from occ4m.executor.core import ExecutorConfig
+    from occ4m.executor import ExecutorConfig
 
     ex, _, cues, before, _ = perturbed_pick(env, recordings, ExecutorConfig(chunk_s=math.inf))
     pick = ex.step_results[0]

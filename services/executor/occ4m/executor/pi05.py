@@ -43,7 +43,6 @@ SHOULDER_KEY = "observation.images.base_0_rgb"
 WRIST_KEY = "observation.images.left_wrist_0_rgb"
 STATE_KEY = "observation.state"
 TASK_KEY = "task"
-ACTION_KEY = "action"
 STATE_DIM = N_ARM + 1
 ACTION_DIM = N_ARM + 1
 IMAGE_SIZE = (224, 224)  # PI05Config.image_resolution (height, width)
@@ -144,7 +143,7 @@ def policy_chunk(ex: Executor, skill: str, predict: Callable[[dict[str, Any]], A
     """One action chunk of a learned policy in the live loop: observe, `predict(batch)` a chunk, run its
     first 0.8 s (the cue keeps being reprojected and re-grounded meanwhile), yield the cues."""
     batch = live_observation(ex, skill)
-    actions = sim_actions(predict(batch), ex.base_command, steps=chunk_steps(ex.dt, ex.config.chunk_s))
+    actions = sim_actions(predict(batch), ex.base_cmd, steps=chunk_steps(ex.dt, ex.config.chunk_s))
     yield from ex.run_actions(actions)
 
 

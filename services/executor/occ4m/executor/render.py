@@ -1,7 +1,7 @@
 """The visual cue the low-level policy receives: a ring drawn on the current image (paper Section 2.3).
 
 Colours follow the paper's figures: yellow for OCC4M's prediction, green for ground truth, pink for
-FrameSamp, magenta for a memory estimate that is not policy input.
+FrameSamp.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ import numpy as np
 YELLOW = (255, 220, 0)
 GREEN = (0, 200, 60)
 PINK = (255, 105, 180)
-MAGENTA = (255, 0, 255)
 
 
 def draw_ring(

@@ -1,0 +1,28 @@
+"""reset: gripper open, arm through its ready pose to the robot's own rest keyframe (ManiSkill
+`BaseAgent.keyframes["rest"]`: tucked out of the shoulder view). No target, no cue of its own."""
+
+from __future__ import annotations
+
+from collections.abc import Generator
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from occ4m.executor.motion import N_ARM, N_BASE, OPEN
+from occ4m.executor.primitives import follow, grip, hold, ready
+from occ4m.executor.skills.registry import register_skill
+from occ4m.schemas import Cue
+
+if TYPE_CHECKING:
+    from occ4m.executor.core import Executor
+
+
+@register_skill("reset")
+def reset(ex: Executor) -> Generator[Cue, None, bool]:
+    rest = np.asarray(ex.u.agent.keyframes["rest"].qpos, dtype=np.float64)
+    if ex.gripper_cmd != OPEN:
+        yield from grip(ex, OPEN)
+    yield from ready(ex)
+    yield from follow(ex, ex.arm.interpolate(rest[N_BASE : N_BASE + N_ARM]))
+    yield from hold(ex, ex.config.settle_steps)
+    return True
