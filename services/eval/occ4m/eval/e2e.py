@@ -1,7 +1,7 @@
 """End-to-end execution of a method's plan from each episode's recorded end state (paper Section 3.1).
 
 The episode's env is restored to where the recording ended and the motion-planning executor
-(``occ4m.executor.core.Executor``) runs the plan closed-loop: live shoulder frames update the method's
+(``occ4m.executor.Executor``) runs the plan closed-loop: live shoulder frames update the method's
 memory and track targets are re-grounded at chunk boundaries. Success is the environment's native criterion
 (``BaseTaskEnv.evaluate``: 8 cm for T1/T1c/T3, 12 cm for T2/T5/T6 with resting height, T4 a grasp of the
 right cover).
@@ -17,12 +17,16 @@ What feeds the memory during execution:
 
 from __future__ import annotations
 
+import importlib.util
 import time
 from typing import Any
 
 import numpy as np
 
+from occ4m.eval.episode import make_env, resume
 from occ4m.eval.methods import MethodOutput
+from occ4m.executor import Executor
+from occ4m.geometry import Calibration, reproject
 from occ4m.recording import Episode
 from occ4m.schemas import CameraInfo, Detection, DetectionFrame
 
@@ -30,19 +34,14 @@ _ENVS: dict[str, Any] = {}
 
 
 def executor_available() -> str | None:
-    """None when the executor core can run here, else why not."""
-    try:
-        import occ4m.eval.episode
-        import occ4m.executor.core  # noqa: F401
-    except ImportError as exc:
-        return f"no executor core ({exc})"
-    return None
+    """None when the motion-planning executor can run here (mplib and ManiSkill: `occ4m-executor[sim]`),
+    else why not."""
+    missing = [m for m in ("mplib", "mani_skill") if importlib.util.find_spec(m) is None]
+    return f"no {' or '.join(missing)} (occ4m-executor[sim])" if missing else None
 
 
 def _env(task: str) -> Any:
     """One execution env per worker process, rebuilt when the task changes."""
-    from occ4m.eval.episode import make_env
-
     if task not in _ENVS:
         for old in list(_ENVS):
             _ENVS.pop(old).close()
@@ -54,13 +53,11 @@ class StatePerception:
     """Perfect live detections from the running env: every episode object in the scene (not parked off the
     table) whose centre projects in front of the camera and inside the image, at its true world centre."""
 
-    def __init__(self, env: Any, episode: Episode) -> None:
+    def __init__(self, env: Any, episode: Episode) -> None:  # a sim env: it reads the true object poses
         self.u = env.unwrapped
         self.objects = [(o.name, o.label) for o in episode.meta.objects]
 
     def perceive_frame(self, rgb: np.ndarray, camera: CameraInfo, t: float, frame: int) -> DetectionFrame:
-        from occ4m.geometry import Calibration, reproject
-
         calib = Calibration.from_camera(camera)
         dets = []
         for name, label in self.objects:
@@ -84,8 +81,6 @@ def run_e2e(episode: Episode, method: str, output: MethodOutput) -> dict[str, An
         return None
     if output.plan is None or output.memory is None:
         return {"success": False, "steps": [], "sim_s": 0.0, "wall_s": 0.0, "error": "no plan to execute"}
-    from occ4m.eval.episode import resume
-    from occ4m.executor.core import Executor
 
     wall0 = time.perf_counter()
     env = _env(episode.meta.task)

@@ -11,23 +11,21 @@ from the recorded frames, and (for tests and benchmarks) a plan built from the e
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from occ4m.memory.tracker import Memory
+from occ4m.perception.episodes import perceive_episode, perception_for
+from occ4m.perception.pipeline import Perception
+from occ4m.recording import Episode
 from occ4m.schemas import MemoryConfig, MemorySnapshot, Plan, PlanStep, Target
-
-if TYPE_CHECKING:
-    from occ4m.memory.tracker import Memory
-    from occ4m.perception.pipeline import Perception
-    from occ4m.recording import Episode
+from occ4m.sim.record import make_env as make_sim_env
+from occ4m.sim.record import restore_end_state
 
 
 def warm_memory(episode: Episode, config: MemoryConfig | None = None) -> tuple[Perception, Memory]:
     """The episode's Perception, and a Memory that has seen every recorded shoulder frame through it."""
-    from occ4m.memory.tracker import Memory
-    from occ4m.perception.episodes import perceive_episode, perception_for
-
     perception = perception_for(episode)
     labels = {o.label for o in episode.meta.objects if o.kind == "cover"}
     memory = Memory(config or MemoryConfig(cover_labels=sorted(labels) or ["grey cover"]))
@@ -62,25 +60,11 @@ def ground_truth_plan(episode: Episode, snapshot: MemorySnapshot) -> Plan:
 
 
 def make_env(task: str, lowpoly: bool = True) -> Any:
-    """A ManiSkill env of the task for execution: as `occ4m.sim.record.make_env`, but with observation mode
-    "none", so that a control step does not render every camera (the executor renders what it needs)."""
-    import gymnasium as gym
-
-    from occ4m.sim.envs import ENV_IDS
-
-    return gym.make(
-        ENV_IDS[task],
-        obs_mode="none",
-        sim_backend="cpu",
-        render_backend="cpu",
-        num_envs=1,
-        control_mode="pd_joint_pos",
-        lowpoly=lowpoly,
-    )
+    """A ManiSkill env of the task for execution: `occ4m.sim.record.make_env` with observation mode "none",
+    so that a control step does not render every camera (the executor renders what it needs)."""
+    return make_sim_env(task, lowpoly, obs_mode="none")
 
 
 def resume(env: Any, episode: Episode) -> None:
     """Put `env` where the recording ended (`occ4m.sim.record.restore_end_state`)."""
-    from occ4m.sim.record import restore_end_state
-
     restore_end_state(env, episode.meta.seed, episode.end_state())
