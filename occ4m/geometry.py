@@ -155,11 +155,19 @@ def back_project_to_plane(pixel: ArrayLike, calib: Calibration, height: float = 
     return np.asarray(origin + s * direction, dtype=np.float64)
 
 
-def back_project_depth(pixel: ArrayLike, depth: float, calib: Calibration) -> FloatArray:
-    """World point of a pixel whose depth along the optical axis (camera z, metres) was measured."""
-    if not np.isfinite(depth) or depth <= MIN_DEPTH:
-        raise ValueError(f"depth must be a positive finite number of metres, got {depth!r}")
-    x, y = _normalized(pixel, calib)
-    p_cam = np.array([x * depth, y * depth, depth])
+def back_project_depth(pixels: ArrayLike, depths: ArrayLike, calib: Calibration) -> FloatArray:
+    """World points of pixels whose depths along the optical axis (camera z, metres) were measured: one
+    [u, v] and its depth give one point, N x 2 pixels and N depths N x 3 points. ValueError for a depth that
+    is not a positive finite number."""
+    uv = np.asarray(pixels, dtype=np.float64)
+    d = np.asarray(depths, dtype=np.float64).reshape(-1)
+    points = uv.reshape(-1, 2)
+    if d.shape[0] != points.shape[0]:
+        raise ValueError(f"{points.shape[0]} pixels but {d.shape[0]} depths")
+    good = np.isfinite(d) & (d > MIN_DEPTH)
+    if not good.all():
+        raise ValueError(f"depth must be a positive finite number of metres, got {float(d[~good][0])!r}")
+    rays = np.linalg.inv(calib.K) @ np.vstack([points.T, np.ones(len(d))])  # (3, N), camera z = 1
     R, t = calib.world_to_camera[:, :3], calib.world_to_camera[:, 3]
-    return np.asarray(R.T @ (p_cam - t), dtype=np.float64)
+    world = (R.T @ (rays * d - t[:, None])).T
+    return np.asarray(world[0] if uv.ndim == 1 else world, dtype=np.float64)

@@ -13,7 +13,7 @@ Configuration comes from environment variables, overridden by command-line flags
 | `OCC4M_ZENOH_CONFIG` | `--zenoh-config` | a Zenoh JSON5 config file applied first (TLS, authentication, access control: `deploy/zenoh/`) | none |
 
 Every key is built by `Keys`, which mirrors docs/DESIGN.md's key table row by row. Liveliness tokens live
-under `occ4m/<robot>/@alive/<service>`; `wait_alive` waits for them (the launcher and the tests never sleep).
+under `occ4m/<robot>/@alive/<service>`; an `AliveWatcher` waits for them (the launcher and the tests never sleep).
 Loss-sensitive topics (detections, cue) are published with congestion control BLOCK: DROP was measured to
 lose 4-56 % of messages under load.
 
@@ -459,12 +459,6 @@ class AliveWatcher:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def wait_alive(session: zenoh.Session, keys: Keys, services: Iterable[str], timeout: float = 30.0) -> bool:
-    """Whether every one of `services` declared its liveliness token within `timeout` seconds."""
-    with AliveWatcher(session, keys) as watcher:
-        return watcher.wait(services, timeout)
 
 
 # -- running -----------------------------------------------------------------------------------------------

@@ -69,6 +69,19 @@ def test_look_at_straight_down_keeps_world_x_as_image_x():
     assert reproject((0.4, 0.2, 0.0), calib).pixel[0] > 112  # world +x is image right
 
 
+def test_depth_back_projection_of_many_pixels_is_each_pixels_and_refuses_a_bad_depth():
+    calib = look_at((0.1, -0.5, 0.6), (0.0, 0.0, 0.0))
+    points = np.array([[0.0, 0.0, 0.0], [0.1, 0.05, 0.02], [-0.2, 0.1, 0.1]])
+    pixels, depths = project_points(points, calib)
+    np.testing.assert_allclose(back_project_depth(pixels, depths, calib), points, atol=1e-9)
+    for pixel, depth, point in zip(pixels, depths, points, strict=True):
+        np.testing.assert_allclose(back_project_depth(pixel, depth, calib), point, atol=1e-9)
+    with pytest.raises(ValueError, match="got nan"):
+        back_project_depth(pixels, [0.5, np.nan, 0.5], calib)
+    with pytest.raises(ValueError, match="3 pixels but 2 depths"):
+        back_project_depth(pixels, depths[:2], calib)
+
+
 def test_reprojection_matches_the_pinhole_formula_and_visibility_tests():
     calib = look_at((0.0, -0.5, 0.5), (0.0, 0.0, 0.0))
     p = np.array([0.05, 0.02, 0.0])

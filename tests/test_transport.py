@@ -159,4 +159,4 @@ def test_liveliness_tokens_come_and_go_with_their_sessions() -> None:
         assert watcher.wait(["memory"], 10)
         b.close()
         assert watcher.wait(["memory"], 10, gone=True), token
-        assert not transport.wait_alive(a, keys, ["planner"], timeout=0.2)
+        assert not watcher.wait(["planner"], timeout=0.2)

@@ -116,7 +116,8 @@ def test_the_memory_host_serves_http_and_zenoh(served: tuple[str, int]) -> None:
     session = cfg.open()
     try:
         keys = cfg.keys()
-        assert transport.wait_alive(session, keys, ["memory"], timeout=60)
+        with transport.AliveWatcher(session, keys) as watcher:
+            assert watcher.wait(["memory"], timeout=60)
         with httpx.Client(base_url=base, timeout=10) as client:
             assert client.get("/healthz").json()["frames_accepted"] == 0
             assert MemorySnapshot.model_validate_json(client.get("/history").content).objects == []

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from occ4m.geometry import Calibration, back_project_to_plane
+from occ4m.geometry import MIN_DEPTH, Calibration, back_project_depth, back_project_to_plane
 from occ4m.perception.detector import ImageError, Instance
 
 FloatArray = NDArray[np.float64]
@@ -54,14 +54,9 @@ def depth_point(inst: Instance, depth_m: NDArray[np.float64], calib: Calibration
         region = np.zeros(depth_m.shape, dtype=bool)
         x0, y0, x1, y1 = (round(c) for c in inst.box)
         region[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)] = True
-    region = region & np.isfinite(depth_m)
+    region = region & np.isfinite(depth_m) & (depth_m > MIN_DEPTH)
     vs, us = np.nonzero(region)
     if us.size == 0:
         return None
-    d = depth_m[vs, us]
-    K_inv = np.linalg.inv(calib.K)
-    rays = K_inv @ np.stack([us, vs, np.ones_like(us)]).astype(np.float64)  # (3, N), z = 1
-    p_cam = rays * d
-    R, t = calib.world_to_camera[:, :3], calib.world_to_camera[:, 3]
-    p_world = R.T @ (p_cam - t[:, None])
-    return np.asarray(np.median(p_world, axis=1), dtype=np.float64)
+    points = back_project_depth(np.stack([us, vs], axis=1), depth_m[vs, us], calib)
+    return np.asarray(np.median(points, axis=0), dtype=np.float64)
