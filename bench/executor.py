@@ -19,17 +19,21 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
+
+from occ4m.eval.episode import ground_truth_plan, make_env, nearest_track, resume, warm_memory
+from occ4m.executor.binding import CueBinder
+from occ4m.executor.core import Executor
+from occ4m.executor.render import draw_ring
+from occ4m.geometry import Calibration
+from occ4m.recording import load_episode
+from occ4m.schemas import CameraInfo, PlanStep, Target
+from occ4m.sim.record import parse_seeds, record_many
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def cue_rate(episode, cycles: int) -> dict[str, float]:
-    from occ4m.eval.episode import nearest_track, warm_memory
-    from occ4m.executor.binding import CueBinder
-    from occ4m.executor.render import draw_ring
-    from occ4m.geometry import Calibration
-    from occ4m.schemas import CameraInfo, PlanStep, Target
-
     perception, memory = warm_memory(episode)
     pick = episode.meta.ground_truth["transfers"][0]["pick"]
     track = nearest_track(memory.snapshot(), pick["label"], pick["position"])
@@ -55,11 +59,6 @@ def cue_rate(episode, cycles: int) -> dict[str, float]:
 
 
 def pick_and_place(episodes) -> list[dict[str, float]]:
-    from tqdm import tqdm
-
-    from occ4m.eval.episode import ground_truth_plan, make_env, resume, warm_memory
-    from occ4m.executor.core import Executor
-
     env = make_env("T1")
     rows = []
     # one untimed warm-up run: the first renders of a fresh env compile shaders
@@ -92,9 +91,6 @@ def main() -> None:
     parser.add_argument("--cycles", type=int, default=300)
     parser.add_argument("--out", type=Path, default=ROOT / ".cache" / "bench-recordings")
     args = parser.parse_args()
-
-    from occ4m.recording import load_episode
-    from occ4m.sim.record import parse_seeds, record_many
 
     seeds = parse_seeds(args.seeds)
     paths = record_many(["T1"], seeds, args.out, jobs=1, progress=True)

@@ -24,11 +24,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from occ4m.geometry import Calibration, project_points
 from occ4m.perception import OfflineDetector
 from occ4m.perception.episodes import perceive_episode, perception_for
-from occ4m.perception.scoring import score_episode
+from occ4m.perception.scoring import object_views, score_episode
 from occ4m.recording import Episode, list_episodes, load_episode
 from occ4m.schemas import CameraInfo
+from occ4m.sim.record import record_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -100,9 +102,6 @@ def accuracy(episodes: list[Episode]) -> tuple[dict[str, list[float]], int, int,
 def figure(episodes: list[Episode], path: Path) -> None:
     """One frame per task (its latest most crowded one), 3x upscaled: ground truth centres (green rings), detections
     (yellow crosses with their labels)."""
-    from occ4m.geometry import Calibration, project_points
-    from occ4m.perception.scoring import object_views
-
     det = OfflineDetector()
     tiles = []
     for task in dict.fromkeys(ep.meta.task for ep in episodes):
@@ -152,8 +151,6 @@ def main() -> int:
     args = parser.parse_args()
     folder = args.recordings or default_recordings()
     if folder is None:  # a fresh checkout: record two seeds of every task once (a few minutes)
-        from occ4m.sim.record import record_many
-
         folder = ROOT / ".cache" / "bench-recordings"
         record_many(["T1", "T1b", "T1c", "T2", "T3", "T4", "T5", "T6"], [0, 1], folder, jobs=2)
     if not list_episodes(folder):

@@ -65,47 +65,41 @@ def pct(values: list[float], q: float) -> float:
 
 
 def bench_loop(frames: int) -> dict[str, float]:
-    port = transport.free_port()
-    cfg = transport.TransportConfig.loopback(port, robot="bench")
-    router = transport.TransportConfig.loopback(port, mode="router", robot="bench").open()
-    cam_s, per_s, mem_s, sink_s = (cfg.open() for _ in range(4))
-    keys = cfg.keys()
-    perception = Perception(vocabulary=LABELS, detector=FixedDetector())
-    per = PerceptionService(per_s, keys, perception)
-    mem = MemoryService(mem_s, keys, MemoryStore())
-    arrived = threading.Event()
-    got: list[float] = []
+    with transport.loopback_fabric(4, robot="bench") as (keys, (cam_s, per_s, mem_s, sink_s)):
+        perception = Perception(vocabulary=LABELS, detector=FixedDetector())
+        per = PerceptionService(per_s, keys, perception)
+        mem = MemoryService(mem_s, keys, MemoryStore())
+        arrived = threading.Event()
+        got: list[float] = []
 
-    def on_snapshot(sample: zenoh.Sample) -> None:
-        got.append(time.perf_counter())
-        arrived.set()
+        def on_snapshot(sample: zenoh.Sample) -> None:
+            got.append(time.perf_counter())
+            arrived.set()
 
-    sink = sink_s.declare_subscriber(keys.snapshot, on_snapshot)
-    with transport.AliveWatcher(sink_s, keys) as watcher:
-        per.declare_alive()
-        mem.declare_alive()
-        assert watcher.wait(["perception", "memory"], 10)
-    publisher = transport.reliable_publisher(cam_s, keys.camera_frame("shoulder"))
-    rgb = np.random.default_rng(0).integers(0, 255, (224, 224, 3), dtype=np.uint8)
-    latencies, encode = [], []
-    for k in range(frames):
-        t0 = time.perf_counter()
-        payload, attachment = transport.encode_frame(rgb, CAMERA, 0.1 * k, k)
-        t1 = time.perf_counter()
-        arrived.clear()
-        publisher.put(payload, attachment=attachment)
-        if not arrived.wait(10):
-            raise RuntimeError(f"frame {k}: no snapshot within 10 s")
-        latencies.append((got[-1] - t0) * 1e3)
-        encode.append((t1 - t0) * 1e3)
-    objects = len(json.loads(mem.store.snapshot_json())["objects"])
-    if objects != len(FixedDetector().instances):
-        raise RuntimeError(f"the memory holds {objects} tracks, expected 6")
-    sink.undeclare()
-    per.close()
-    mem.close()
-    for s in (cam_s, per_s, mem_s, sink_s, router):
-        s.close()
+        sink = sink_s.declare_subscriber(keys.snapshot, on_snapshot)
+        with transport.AliveWatcher(sink_s, keys) as watcher:
+            per.declare_alive()
+            mem.declare_alive()
+            assert watcher.wait(["perception", "memory"], 10)
+        publisher = transport.reliable_publisher(cam_s, keys.camera_frame("shoulder"))
+        rgb = np.random.default_rng(0).integers(0, 255, (224, 224, 3), dtype=np.uint8)
+        latencies, encode = [], []
+        for k in range(frames):
+            t0 = time.perf_counter()
+            payload, attachment = transport.encode_frame(rgb, CAMERA, 0.1 * k, k)
+            t1 = time.perf_counter()
+            arrived.clear()
+            publisher.put(payload, attachment=attachment)
+            if not arrived.wait(10):
+                raise RuntimeError(f"frame {k}: no snapshot within 10 s")
+            latencies.append((got[-1] - t0) * 1e3)
+            encode.append((t1 - t0) * 1e3)
+        objects = len(json.loads(mem.store.snapshot_json())["objects"])
+        if objects != len(FixedDetector().instances):
+            raise RuntimeError(f"the memory holds {objects} tracks, expected 6")
+        sink.undeclare()
+        per.close()
+        mem.close()
     warm = latencies[20:]
     return {
         "median_ms": statistics.median(warm),
@@ -180,46 +174,40 @@ def bench_history(requests: int) -> dict[str, float]:
 
 
 def bench_cues(n: int) -> dict[str, float]:
-    port = transport.free_port()
-    cfg = transport.TransportConfig.loopback(port, robot="bench")
-    router = transport.TransportConfig.loopback(port, mode="router", robot="bench").open()
-    ex_s, sub_s = cfg.open(), cfg.open()
-    keys = cfg.keys()
-    executor = ExecutorService(ex_s, keys)
-    received: list[int] = []
-    done = threading.Event()
+    with transport.loopback_fabric(2, robot="bench") as (keys, (ex_s, sub_s)):
+        executor = ExecutorService(ex_s, keys)
+        received: list[int] = []
+        done = threading.Event()
 
-    def on_cue(sample: zenoh.Sample) -> None:
-        received.append(json.loads(sample.payload.to_bytes())["seq"])
-        if len(received) == n:
-            done.set()
+        def on_cue(sample: zenoh.Sample) -> None:
+            received.append(json.loads(sample.payload.to_bytes())["seq"])
+            if len(received) == n:
+                done.set()
 
-    sub = sub_s.declare_subscriber(keys.cue, on_cue)
-    with transport.AliveWatcher(sub_s, keys) as watcher:
-        executor.declare_alive()
-        assert watcher.wait(["executor"], 10)
-    cue = Cue(
-        step=0,
-        skill="pick",
-        target={"track_id": "obj-3"},
-        world_point=[0.1, 0.2, 0.02],
-        pixel=[100.5, 80.25],
-        in_view=True,
-        camera="shoulder",
-        t=0.0,
-        frame=0,
-        seq=0,
-    )
-    t0 = time.perf_counter()
-    for i in range(n):
-        executor.publish(cue.model_copy(update={"seq": i, "t": 0.01 * i, "frame": i}))
-    sent = time.perf_counter() - t0
-    complete = done.wait(60)
-    total = time.perf_counter() - t0
-    sub.undeclare()
-    executor.close()
-    for s in (ex_s, sub_s, router):
-        s.close()
+        sub = sub_s.declare_subscriber(keys.cue, on_cue)
+        with transport.AliveWatcher(sub_s, keys) as watcher:
+            executor.declare_alive()
+            assert watcher.wait(["executor"], 10)
+        cue = Cue(
+            step=0,
+            skill="pick",
+            target={"track_id": "obj-3"},
+            world_point=[0.1, 0.2, 0.02],
+            pixel=[100.5, 80.25],
+            in_view=True,
+            camera="shoulder",
+            t=0.0,
+            frame=0,
+            seq=0,
+        )
+        t0 = time.perf_counter()
+        for i in range(n):
+            executor.publish(cue.model_copy(update={"seq": i, "t": 0.01 * i, "frame": i}))
+        sent = time.perf_counter() - t0
+        complete = done.wait(60)
+        total = time.perf_counter() - t0
+        sub.undeclare()
+        executor.close()
     return {
         "sent": float(n),
         "received": float(len(received)),

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -108,8 +109,6 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=200)
     args = parser.parse_args()
-    import tempfile
-
     print(
         "| tracks | push: ingest → SSE snapshot (ms) | replay open, whole stream (ms) | replay frame GET (ms) |"
     )

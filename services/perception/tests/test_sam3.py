@@ -21,6 +21,10 @@ import pytest
 torch = pytest.importorskip("torch")
 transformers = pytest.importorskip("transformers")
 
+from transformers import CLIPTokenizer, Sam3Model, Sam3Processor  # noqa: E402
+from transformers import Sam3Config as HFSam3Config  # noqa: E402
+from transformers.image_processing_utils import BaseImageProcessor  # noqa: E402
+
 from occ4m.geometry import look_at  # noqa: E402
 from occ4m.perception import Perception, PerceptionConfig, Sam3Config  # noqa: E402
 from occ4m.perception.pipeline import build_detector  # noqa: E402
@@ -33,8 +37,6 @@ CAMERA = look_at([0.0, -0.5, 0.6], [0.0, 0.0, 0.0]).to_camera("shoulder")  # any
 
 
 def tiny_config():
-    from transformers import Sam3Config as HFSam3Config
-
     small = {"hidden_size": 32, "num_attention_heads": 2, "intermediate_size": 64}
     return HFSam3Config(
         vision_config={
@@ -72,8 +74,6 @@ def tiny_config():
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
     """A complete SAM 3 checkpoint folder with random weights (~0.25 M parameters)."""
-    from transformers import CLIPTokenizer, Sam3Model
-
     folder = tmp_path_factory.mktemp("sam3-tiny")
     torch.manual_seed(0)
     Sam3Model(tiny_config()).save_pretrained(folder)
@@ -148,8 +148,6 @@ def test_prompts_are_tokenised_as_sam3_processor_does(detector):
 
 def test_prompts_match_what_sam3_processor_sends(detector):
     """transformers' own Sam3Processor, text half (its image processor needs torchvision: a stand-in)."""
-    from transformers import Sam3Processor
-    from transformers.image_processing_utils import BaseImageProcessor
 
     class NoImages(BaseImageProcessor):
         size: ClassVar[dict[str, int]] = {"height": SIZE, "width": SIZE}

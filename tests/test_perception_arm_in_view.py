@@ -1,11 +1,14 @@
 """The robot in the shoulder view: the executor grasps a T4 cover closed-loop, the arm reaches in front of
-the camera beside the grey covers, and perception must put no detection on the robot."""
+the camera beside the grey covers, and perception must put no detection on the robot (a cross-service
+test: perception, the executor and the eval's episode helpers in the simulator)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from occ4m.eval.episode import ground_truth_plan, make_env, resume, warm_memory
+from occ4m.executor.core import Executor
 from occ4m.geometry import Calibration, project_points
 from occ4m.recording import episode_dir, load_episode
 
@@ -13,9 +16,6 @@ pytestmark = pytest.mark.sim
 
 
 def test_no_detection_lands_on_the_arm_while_it_grasps_a_cover(recordings):
-    from occ4m.eval.episode import ground_truth_plan, make_env, resume, warm_memory
-    from occ4m.executor.core import Executor
-
     episode = load_episode(episode_dir(recordings, "T4", 0))
     env = make_env("T4")
     try:
