@@ -91,13 +91,18 @@ def test_http_serves_history_objects_events_and_health(
     assert {"/history", "/objects/{track_id}", "/events", "/healthz"} <= set(paths)
 
 
-def test_http_answers_the_planners_memory_queries_on_the_live_history(
-    shuffle: list[bytes], store: MemoryStore, http: httpx.Client
-) -> None:
+@pytest.fixture
+def shuffled(shuffle: list[bytes], store: MemoryStore) -> MemorySnapshot:
+    """The store with the example stream folded in: its snapshot."""
     for line in shuffle:
         store.ingest(line)
-    snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())
-    red = next(o for o in snapshot.objects if o.label == "red cube")
+    return MemorySnapshot.model_validate_json(store.snapshot_json())
+
+
+def test_http_answers_the_planners_memory_queries_on_the_live_history(
+    shuffled: MemorySnapshot, http: httpx.Client
+) -> None:
+    red = next(o for o in shuffled.objects if o.label == "red cube")
     answer = http.get("/query/cover_containing", params={"phrase": "red cube"})
     assert answer.status_code == 200, answer.text
     assert answer.json()["track_id"] == red.contained_in
@@ -109,12 +114,9 @@ def test_http_answers_the_planners_memory_queries_on_the_live_history(
 
 
 def test_http_query_on_a_place_is_judged_by_the_callers_places(
-    shuffle: list[bytes], store: MemoryStore, http: httpx.Client
+    shuffled: MemorySnapshot, http: httpx.Client
 ) -> None:
-    for line in shuffle:
-        store.ingest(line)
-    snapshot = MemorySnapshot.model_validate_json(store.snapshot_json())
-    covers = sorted((o for o in snapshot.objects if o.label == "grey cover"), key=lambda o: o.position[0])
+    covers = sorted((o for o in shuffled.objects if o.label == "grey cover"), key=lambda o: o.position[0])
     assert http.get("/query/object", params={"phrase": "grey cover"}).status_code == 409  # three of them
     places = {"table L": [-0.15, 0.0, 0.0], "table M": [0.0, 0.0, 0.0], "table R": [0.15, 0.0, 0.0]}
     for name, cover in zip(places, covers, strict=True):
