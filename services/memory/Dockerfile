@@ -6,9 +6,8 @@ WORKDIR /src
 COPY schemas ./schemas
 COPY pyproject.toml ./
 COPY occ4m ./occ4m
-COPY services/planner ./services/planner
 COPY services/memory ./services/memory
-RUN pip install ./schemas . ./services/planner './services/memory[service]'
+RUN pip install ./schemas . './services/memory[service]'
 ENV OCC4M_MEMORY_HOST=0.0.0.0 OCC4M_MEMORY_PORT=8765
 EXPOSE 8765
 CMD ["occ4m", "serve", "memory"]

@@ -1,6 +1,6 @@
-"""The lightest host, really installed: `pip install ./schemas . ./services/memory[service]` (not editable)
-into a fresh venv, as the memory's Dockerfile does. It must import, serve (HTTP and Zenoh, on loopback), hold
-no torch, and no other part of OCC4M may be importable there.
+"""The lightest host, really installed: what the memory's Dockerfile installs (`pip install ./schemas .
+./services/memory[service]`, not editable, read from the Dockerfile itself) into a fresh venv. It must
+import, serve (HTTP and Zenoh, on loopback), hold no torch, and no other part of OCC4M may be there.
 
 The venv is made without pip (`venv --without-pip`) and filled by this interpreter's pip (`--python`), with
 this machine's pip configuration and cache: 7-12 s on a warm cache, most of it unpacking wheels.
@@ -9,6 +9,7 @@ this machine's pip configuration and cache: 7-12 s on a warm cache, most of it u
 from __future__ import annotations
 
 import json
+import shlex
 import subprocess
 import sys
 import time
@@ -23,6 +24,7 @@ from occ4m.schemas import MemorySnapshot
 
 ROOT = Path(__file__).resolve().parents[3]
 SHUFFLE = ROOT / "examples" / "shuffle.jsonl"
+DOCKERFILE = ROOT / "services" / "memory" / "Dockerfile"
 #: the parts a memory host must not have (every other distribution of the namespace)
 OTHER_PARTS = ("occ4m.perception", "occ4m.planner", "occ4m.executor", "occ4m.sim", "occ4m.eval")
 
@@ -40,22 +42,27 @@ def pip(venv_python: Path, *args: str) -> str:
     return done.stdout
 
 
+def dockerfile_parts() -> list[str]:
+    """The arguments of the Dockerfile's `RUN pip install`, its relative paths made paths of this checkout."""
+    line = next(x for x in DOCKERFILE.read_text().splitlines() if x.startswith("RUN pip install "))
+    args = shlex.split(line.removeprefix("RUN pip install "))
+    return [str(ROOT / a) if a.startswith(".") else a for a in args]
+
+
 @pytest.fixture(scope="module")
 def memory_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The python of a fresh venv holding only occ4m-schemas, occ4m and occ4m-memory[service]."""
     venv = tmp_path_factory.mktemp("memory-host") / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
     python = venv / "bin" / "python"
-    parts = [str(ROOT / "schemas"), str(ROOT), f"{ROOT / 'services/memory'}[service]"]
-    pip(python, "install", "--quiet", "--no-compile", *parts)  # no .pyc up front: saves a third of the time
+    pip(python, "install", "--quiet", "--no-compile", *dockerfile_parts())  # no .pyc up front: a third faster
     return python
 
 
 def test_the_memory_host_has_no_torch_and_no_other_part(memory_host: Path) -> None:
     installed = {p["name"].lower() for p in json.loads(pip(memory_host, "list", "--format", "json"))}
-    assert {"occ4m", "occ4m-schemas", "occ4m-memory", "fastapi", "uvicorn", "eclipse-zenoh"} <= installed
-    assert "torch" not in installed
-    assert not {n for n in installed if n.startswith("occ4m-") and n not in {"occ4m-schemas", "occ4m-memory"}}
+    assert {"fastapi", "uvicorn", "eclipse-zenoh"} <= installed and "torch" not in installed
+    assert {n for n in installed if n.startswith("occ4m")} == {"occ4m", "occ4m-schemas", "occ4m-memory"}
     probe = (
         "import importlib.util, json, sys\n"
         "import occ4m.memory.service, occ4m.memory.api, occ4m.memory.viewer\n"
