@@ -289,6 +289,36 @@ class Keys:
         """`occ4m/<robot>/executor/cue`: live Cue (executor)."""
         return f"{self.root}/executor/cue"
 
+    @property
+    def robot_command(self) -> str:
+        """`occ4m/<robot>/robot/command`: RobotCommand, BLOCK (executor)."""
+        return f"{self.root}/robot/command"
+
+    @property
+    def robot_state(self) -> str:
+        """`occ4m/<robot>/robot/state`: RobotState at the control rate (sim (live) or robot driver)."""
+        return f"{self.root}/robot/state"
+
+    @property
+    def episode(self) -> str:
+        """`occ4m/<robot>/sim/episode`: EpisodeStatus (sim (live))."""
+        return f"{self.root}/sim/episode"
+
+    @property
+    def evaluate(self) -> str:
+        """`occ4m/<robot>/sim/evaluate` (queryable): the task's native success criterion now (sim (live))."""
+        return f"{self.root}/sim/evaluate"
+
+    @property
+    def perturb(self) -> str:
+        """`occ4m/<robot>/sim/perturb` (queryable, only with `--allow-perturb`): move an object (sim (live))."""
+        return f"{self.root}/sim/perturb"
+
+    @property
+    def executor_status(self) -> str:
+        """`occ4m/<robot>/executor/status`: ExecutorStatus (executor)."""
+        return f"{self.root}/executor/status"
+
     def alive(self, service: str = "*") -> str:
         """`occ4m/<robot>/@alive/<service>`: liveliness token (every service)."""
         if service != "*":
