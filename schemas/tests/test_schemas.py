@@ -9,7 +9,16 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from occ4m.schemas import DetectionFrame, MemoryConfig, MemorySnapshot, Plan
+from occ4m.schemas import (
+    DetectionFrame,
+    EpisodeStatus,
+    ExecutorStatus,
+    MemoryConfig,
+    MemorySnapshot,
+    Plan,
+    RobotCommand,
+    RobotState,
+)
 from occ4m.schemas.export import json_schemas
 
 FRAME = {
@@ -131,3 +140,29 @@ def test_committed_json_schemas_are_up_to_date():
     assert sorted(p.name for p in folder.glob("*.json")) == sorted(expected)
     for name, text in expected.items():
         assert (folder / name).read_text() == text, f"{name} is stale: run `occ4m schemas`"
+
+
+def test_robot_messages_round_trip_and_bad_commands_are_rejected():
+    command = {
+        "seq": 3,
+        "state_seq": 7,
+        "state_t": 1.5,
+        "arm": [0.0] * 7,
+        "gripper": 1.0,
+        "base": [0, 0, 0.1],
+    }
+    assert RobotCommand.model_validate_json(json.dumps(command)).base == [0, 0, 0.1]
+    for field, value in [("gripper", 2.0), ("arm", []), ("seq", -1), ("base", [0, 0]), ("state_t", None)]:
+        with pytest.raises(ValidationError, match=field):
+            RobotCommand.model_validate_json(json.dumps({**command, field: value}))
+    state = RobotState(
+        seq=0, t=0.0, arm=[0.0] * 7, fingers=[0.04, 0.04], gripper=1.0, base=[0, 0, 0],
+        mount_pose=[0, 0, 0, 1, 0, 0, 0], control_dt=0.02, rejected={"stale": 2},
+    )  # fmt: skip
+    assert RobotState.model_validate_json(state.model_dump_json()) == state
+    status = EpisodeStatus(task="T1", seed=0, goal="pick up the cube", phase="acting", t=2.0)
+    assert EpisodeStatus.model_validate_json(status.model_dump_json()).success is None
+    with pytest.raises(ValidationError, match="phase"):
+        EpisodeStatus.model_validate({**status.model_dump(), "phase": "sleeping"})
+    with pytest.raises(ValidationError, match="state"):
+        ExecutorStatus.model_validate({"state": "dancing", "t": 0.0})

@@ -17,15 +17,31 @@ from occ4m.schemas.memory import (
     TrackState,
 )
 from occ4m.schemas.plan import SKILLS, Cue, Plan, PlanStep, Skill, Target
+from occ4m.schemas.robot import (
+    EPISODE_PHASES,
+    EXECUTOR_STATES,
+    EpisodePhase,
+    EpisodeStatus,
+    ExecutorState,
+    ExecutorStatus,
+    RobotCommand,
+    RobotState,
+)
 
 __all__ = [
+    "EPISODE_PHASES",
+    "EXECUTOR_STATES",
     "SKILLS",
     "CameraFrame",
     "CameraInfo",
     "Cue",
     "Detection",
     "DetectionFrame",
+    "EpisodePhase",
+    "EpisodeStatus",
     "EventKind",
+    "ExecutorState",
+    "ExecutorStatus",
     "MemoryConfig",
     "MemoryEvent",
     "MemorySnapshot",
@@ -33,6 +49,8 @@ __all__ = [
     "ObjectRecord",
     "Plan",
     "PlanStep",
+    "RobotCommand",
+    "RobotState",
     "Skill",
     "Target",
     "TrackState",

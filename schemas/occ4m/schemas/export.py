@@ -12,10 +12,14 @@ from occ4m.schemas import (
     CameraFrame,
     Cue,
     DetectionFrame,
+    EpisodeStatus,
+    ExecutorStatus,
     MemoryConfig,
     MemoryEvent,
     MemorySnapshot,
     Plan,
+    RobotCommand,
+    RobotState,
 )
 
 EXPORTED: tuple[type[BaseModel], ...] = (
@@ -26,6 +30,10 @@ EXPORTED: tuple[type[BaseModel], ...] = (
     MemoryConfig,
     Plan,
     Cue,
+    RobotCommand,
+    RobotState,
+    EpisodeStatus,
+    ExecutorStatus,
 )
 
 
