@@ -7,7 +7,7 @@ import importlib
 
 import pytest
 
-MODULES = ["occ4m.memory", "occ4m.perception", "occ4m.geometry", "occ4m.validation"]
+MODULES = ["occ4m.memory", "occ4m.perception", "occ4m.geometry", "occ4m.validation", "occ4m.registry"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -97,7 +97,7 @@ def test_a_new_method_is_one_registered_function(scratch_method: str, tmp_path: 
     assert "| Constant |" in results_markdown(
         {"methods": {scratch_method: summarise_method({"T1": {0: _rec(False, None)}})}}, ["T1"]
     )
-    with pytest.raises(ValueError, match="already registered"):
+    with pytest.raises(ValueError, match="registered twice"):
         register_method(scratch_method, paper_name="again")
     with pytest.raises(ValueError, match="not RunConfig fields"):
         register_method("test-other", paper_name="x", key=("temperature",))

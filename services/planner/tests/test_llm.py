@@ -217,6 +217,6 @@ def test_openai_bad_answers_are_planning_failures(
 def test_unknown_backend(scenes: Any) -> None:
     snapshot, _ = scenes.t1()
     with pytest.raises(
-        PlanningError, match="unknown planner backend 'claude'; choose one of gemini, openai, rules"
+        PlanningError, match="unknown planner backend 'claude'; registered: gemini, openai, rules"
     ):
         plan(GOAL, snapshot, "claude")

@@ -34,6 +34,7 @@ from occ4m.planner import PlanningError, plan
 from occ4m.planner.framesamp import FrameSampConfig, framesamp_episode
 from occ4m.planner.llm import make_model
 from occ4m.recording import Episode, EpisodeMeta
+from occ4m.registry import Registry
 from occ4m.schemas import MemoryConfig, MemorySnapshot, Plan, PlanStep, Target
 from occ4m.sim.oracle import oracle_frames
 
@@ -87,12 +88,12 @@ class Method:
         return None if self.available is None else self.available(cfg)
 
 
-#: name -> method, in registration order (the order of ``--methods all`` and of the report's rows)
-METHODS: dict[str, Method] = {}
-
-
 class UnknownMethodError(ValueError):
     """A method name nothing registered."""
+
+
+#: name -> method, in registration order (the order of ``--methods all`` and of the report's rows)
+METHODS: Registry[Method] = Registry("method", UnknownMethodError)
 
 
 def register_method(
@@ -108,13 +109,13 @@ def register_method(
     unknown = sorted(set(key) - {f.name for f in dataclasses.fields(RunConfig)})
     if unknown:
         raise ValueError(f"method {name!r}: {unknown} are not RunConfig fields")
-    if name in METHODS:
-        raise ValueError(f"method {name!r} is already registered")
+    if name in METHODS:  # refused at once, not only when the runner is decorated
+        raise ValueError(f"the method {name!r} is registered twice")
     if oracle is not None and oracle in oracles():
         raise ValueError(f"--oracle {oracle} already selects {oracles()[oracle]!r}")
 
     def register(run: Runner) -> Runner:
-        METHODS[name] = Method(name, run, paper_name, tuple(key), oracle, live_state, available)
+        METHODS.add(name, Method(name, run, paper_name, tuple(key), oracle, live_state, available))
         return run
 
     return register
@@ -122,10 +123,7 @@ def register_method(
 
 def get_method(name: str) -> Method:
     """The registered method ``name``; an unknown name is refused with the registered ones."""
-    try:
-        return METHODS[name]
-    except KeyError:
-        raise UnknownMethodError(f"unknown method {name!r}; registered: {', '.join(METHODS)}") from None
+    return METHODS.lookup(name)
 
 
 def oracles() -> dict[str, str]:

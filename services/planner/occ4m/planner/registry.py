@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Protocol, TypeVar
 
 from occ4m.planner.errors import PlanningError
 from occ4m.queries import Places
+from occ4m.registry import Registry
 from occ4m.schemas import MemorySnapshot, Plan
 
 if TYPE_CHECKING:  # config.py validates backend names against this registry
@@ -33,19 +34,12 @@ class Backend(Protocol):
 B = TypeVar("B", bound=Backend)
 
 #: name -> backend, in registration order.
-BACKENDS: dict[str, Backend] = {}
+BACKENDS: Registry[Backend] = Registry("planner backend", PlanningError)
 
 
 def register_backend(name: str) -> Callable[[B], B]:
     """Decorator: make `backend` the planner backend called `name`."""
-
-    def add(backend: B) -> B:
-        if name in BACKENDS:
-            raise ValueError(f"the planner backend {name!r} is registered twice")
-        BACKENDS[name] = backend
-        return backend
-
-    return add
+    return BACKENDS.register(name)
 
 
 def backend_names() -> str:
@@ -55,7 +49,4 @@ def backend_names() -> str:
 
 def get_backend(name: str) -> Backend:
     """The backend registered as `name`; PlanningError naming the registered ones otherwise."""
-    backend = BACKENDS.get(name)
-    if backend is None:
-        raise PlanningError(f"unknown planner backend {name!r}; choose one of {backend_names()}")
-    return backend
+    return BACKENDS.lookup(name)

@@ -7,6 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable, Generator
 from typing import TYPE_CHECKING
 
+from occ4m.registry import Registry
 from occ4m.schemas import Cue
 
 if TYPE_CHECKING:
@@ -14,30 +15,19 @@ if TYPE_CHECKING:
 
 Skill = Callable[["Executor"], Generator[Cue, None, bool]]
 
-_SKILLS: dict[str, Skill] = {}
+#: name -> skill, in registration order.
+SKILLS: Registry[Skill] = Registry("skill")
 
 
 def register_skill(name: str) -> Callable[[Skill], Skill]:
     """Register the decorated function as the skill `name` (a word of `occ4m.schemas.SKILLS`)."""
-
-    def add(skill: Skill) -> Skill:
-        if name in _SKILLS:
-            raise ValueError(
-                f"skill {name!r} is registered twice ({_SKILLS[name].__module__}, {skill.__module__})"
-            )
-        _SKILLS[name] = skill
-        return skill
-
-    return add
+    return SKILLS.register(name)
 
 
 def get_skill(name: str) -> Skill:
     """The skill registered as `name`."""
-    try:
-        return _SKILLS[name]
-    except KeyError:
-        raise KeyError(f"no skill {name!r}; registered: {sorted(_SKILLS)}") from None
+    return SKILLS.lookup(name)
 
 
 def skill_names() -> list[str]:
-    return sorted(_SKILLS)
+    return sorted(SKILLS)
