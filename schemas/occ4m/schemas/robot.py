@@ -55,6 +55,9 @@ class RobotState(BaseModel):
     control_dt: float = Field(gt=0.0, le=1.0, allow_inf_nan=False)
     last_command_seq: int | None = Field(default=None, ge=0)
     holding: bool = Field(default=False, description="the watchdog holds the robot (no fresh command)")
+    frame: int | None = Field(
+        default=None, ge=0, description="index of the last camera frame published (null before the first)"
+    )
     rejected: dict[str, int] = Field(
         default_factory=dict, description="commands refused so far, by reason (never executed)"
     )

@@ -31,7 +31,7 @@ from occ4m.sim.tasks import ENV_IDS, TASKS
 
 #: this package's modules (paths relative to it) that take no part in recording: editing them keeps
 #: recordings valid
-NOT_RECORDED = frozenset({"__init__.py", "oracle.py", "service.py"})
+NOT_RECORDED = frozenset({"__init__.py", "live.py", "oracle.py", "service.py"})
 
 
 def source_hash() -> str:

@@ -1,4 +1,5 @@
-"""`occ4m serve sim`: publish a recorded episode's camera frames over Zenoh, as a camera driver would.
+"""`occ4m serve sim`: publish a recorded episode's camera frames over Zenoh, as a camera driver would; with
+`--live`, run the task live as the robot of the loop (`occ4m.sim.live`: observation phase, then commands).
 
     publishes    occ4m/<robot>/camera/<camera>/frame   rgb8 payload + CameraFrame header (occ4m.transport)
     liveliness   occ4m/<robot>/@alive/sim
@@ -8,6 +9,9 @@ into `--cache` from `--task`/`--seed` (needs ManiSkill). Before the first frame 
 liveliness tokens of `--wait-for` (default: perception, memory), so no frame is published into the void;
 frames then go out at `--rate` Hz (0: as fast as the subscribers take them; congestion control BLOCK).
 Replaying a recording needs numpy and pydantic only.
+
+    occ4m serve sim --live --task T --seed S [--lockstep] [--allow-perturb] [--cameras shoulder,wrist]
+                    [--max-seconds N] [--snapshot-timeout S] [--wait-for perception,memory]
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import zenoh
 
 from occ4m import transport
 from occ4m.recording import Episode, episode_dir, load_episode
+from occ4m.sim import live
 from occ4m.sim.record import record_many
 
 log = logging.getLogger("occ4m.sim.service")
@@ -97,7 +102,9 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument(
         "--episode", type=lambda s: Path(s) if s else None, help="a recorded episode folder DIR/<task>_<seed>"
     )
-    parser.add_argument("--task", help="record this task on first use when no --episode is given")
+    parser.add_argument(
+        "--task", help="record this task on first use when no --episode is given (--live: the task to run)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="where --task recordings go")
     parser.add_argument("--rate", type=float, default=10.0, help="frames per second (0: as fast as taken)")
@@ -108,12 +115,15 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--wait-timeout", type=float, default=120.0, help="seconds to wait for them")
     parser.add_argument("--loop", action="store_true", help="replay the episode again and again")
     parser.add_argument("--exit", action="store_true", help="exit once the episode is published")
+    live.add_arguments(parser)
     transport.add_arguments(parser)
     return parser.parse_args(list(argv))
 
 
 def main(argv: Sequence[str]) -> int:
     args = parse_args(argv)
+    if args.live:
+        return live.main(args)
     started = transport.start(args, log, resolve_episode)
     if isinstance(started, int):
         return started
