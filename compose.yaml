@@ -8,6 +8,11 @@
 # OCC4M_MEMORY_PORT, OCC4M_EPISODE (a recorded episode for sim; else OCC4M_SIM_TASK / OCC4M_SIM_SEED are
 # recorded on first use), OCC4M_GOAL and OCC4M_PLAN_AT_FRAME (executor: plan this goal once the memory has
 # folded in that frame, e.g. the episode's last one; -1: as soon as it holds a track).
+# The live loop (`occ4m run` sets these; `x-local` `flags` are appended when 1, `options` when not empty):
+# OCC4M_SIM_LIVE=1 runs the task live as the robot (`occ4m serve sim --live`), OCC4M_SIM_LOCKSTEP=1 one
+# control step per command, OCC4M_SIM_ALLOW_PERTURB=1 declares sim/perturb; OCC4M_MEMORY_CONFIG a
+# MemoryConfig JSON file, OCC4M_PLANNER_PLACES a places JSON file, OCC4M_PERCEPTION_DELAY_MS a fixed
+# detector delay (a slower perception host).
 version: "3.8"
 
 x-fabric: &fabric
@@ -61,6 +66,8 @@ services:
         OCC4M_MEMORY_PORT: ${OCC4M_MEMORY_PORT:-8765}
         # folders of recorded episodes the viewer (http://127.0.0.1:8765/viewer) offers for replay
         OCC4M_VIEWER_REPLAY: ${OCC4M_VIEWER_REPLAY:-}
+      options:
+        --config: ${OCC4M_MEMORY_CONFIG:-}
 
   perception:
     build:
@@ -76,6 +83,8 @@ services:
       command: ["occ4m", "serve", "perception", "--vocabulary", "${OCC4M_VOCABULARY:-red cube,green cube,blue cube}"]
       environment:
         <<: *local-fabric
+      options:
+        --delay-ms: ${OCC4M_PERCEPTION_DELAY_MS:-}
 
   planner:
     build:
@@ -90,6 +99,8 @@ services:
       command: ["occ4m", "serve", "planner"]
       environment:
         <<: *local-fabric
+      options:
+        --places: ${OCC4M_PLANNER_PLACES:-}
 
   executor:
     build:
@@ -120,6 +131,10 @@ services:
       command: ["occ4m", "serve", "sim", "--episode", "${OCC4M_EPISODE:-}", "--task", "${OCC4M_SIM_TASK:-T1}", "--seed", "${OCC4M_SIM_SEED:-0}"]
       environment:
         <<: *local-fabric
+      flags:
+        --live: ${OCC4M_SIM_LIVE:-0}
+        --lockstep: ${OCC4M_SIM_LOCKSTEP:-0}
+        --allow-perturb: ${OCC4M_SIM_ALLOW_PERTURB:-0}
 
 volumes:
   episodes:

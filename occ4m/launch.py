@@ -1,7 +1,10 @@
 """`occ4m up [--only memory,perception] [--file compose.yaml]`: run the services locally, without Docker.
 
 Reads compose.yaml, the same file Docker uses: each service's `environment` overlaid by its `x-local`
-override (`command`, `environment`), with compose's `${VAR}` / `${VAR:-default}` interpolation. Services
+override (`command`, `environment`), with compose's `${VAR}` / `${VAR:-default}` interpolation. An
+`x-local` may also name `flags` (flag -> value: the bare flag is appended when the value is `1`/`true`/
+`yes`/`on`) and `options` (option -> value: `option value` is appended when the value is not empty), so
+one variable turns a command-line switch on (`--live: ${OCC4M_SIM_LIVE:-0}`). Services
 start in dependency order (`depends_on`); after each start the launcher waits for that service's
 liveliness token `occ4m/<robot>/@alive/<service>` before starting the next, never a fixed sleep. `--only`
 starts the named services and what they depend on. On SIGINT or SIGTERM, or when a service exits on its
@@ -63,6 +66,26 @@ def _interpolated(value: Any, env: Mapping[str, str]) -> Any:
     return value
 
 
+def _truthy(value: str) -> bool:
+    return value.strip().lower() in {"1", "true", "yes", "on"}
+
+
+def _switches(local: Mapping[str, Any], where: str) -> list[str]:
+    """The `flags` and `options` of an `x-local` override as extra command-line arguments."""
+    out: list[str] = []
+    for part in ("flags", "options"):
+        spec = local.get(part) or {}
+        if not isinstance(spec, dict):
+            raise ValueError(f"{where}.x-local.{part} must be a mapping of flag -> value")
+        for flag, value in spec.items():
+            text = "" if value is None else str(value)
+            if part == "flags" and _truthy(text):
+                out.append(str(flag))
+            elif part == "options" and text.strip():
+                out += [str(flag), text]
+    return out
+
+
 def _env_dict(value: Any, where: str) -> dict[str, str]:
     if value is None:
         return {}
@@ -106,6 +129,7 @@ def load_compose(
             command = command.split()
         if not command:
             raise ValueError(f"{path}: service {name!r} has no x-local command")
+        command = [*command, *_switches(local, f"{path}: {name}")]
         environment = _env_dict(spec.get("environment"), f"{name}.environment")
         environment.update(_env_dict(local.get("environment"), f"{name}.x-local.environment"))
         deps = spec.get("depends_on") or []
@@ -158,16 +182,23 @@ def _closure(services: Mapping[str, LocalService], name: str) -> set[str]:
 
 
 class ServiceProcess:
-    """A child process of one service, in its own process group so that stopping is ours to order."""
+    """A child process of one service, in its own process group so that stopping is ours to order.
 
-    def __init__(self, service: LocalService, env: Mapping[str, str] | None = None) -> None:
+    `stdout` is where the child's standard output goes (default: ours); `occ4m run`, whose own stdout
+    carries one JSON object, sends its children's to its stderr."""
+
+    def __init__(
+        self, service: LocalService, env: Mapping[str, str] | None = None, stdout: Any = None
+    ) -> None:
         self.service = service
         command = list(service.command)
         if command[0] == "occ4m":  # this interpreter's occ4m, whatever is on PATH
             command = [sys.executable, "-m", "occ4m", *command[1:]]
         full_env = dict(os.environ if env is None else env)
         full_env.update(service.environment)
-        self.process = subprocess.Popen(command, env=full_env, cwd=service.workdir, start_new_session=True)
+        self.process = subprocess.Popen(
+            command, env=full_env, cwd=service.workdir, start_new_session=True, stdout=stdout
+        )
 
     @property
     def name(self) -> str:
@@ -188,20 +219,33 @@ class ServiceProcess:
 
 
 class Launcher:
-    """Starts services in order, each once its dependencies' tokens are alive; stops them in reverse."""
+    """Starts services in order, each once its dependencies' tokens are alive; stops them in reverse.
+
+    `up()` starts all of `order`; `start(name)` one service (again, after `stop(name)`: `occ4m run`'s eval
+    restarts the robot for every episode). `env` is the environment the children start from (default
+    ours), `stdout` where their standard output goes."""
 
     def __init__(
-        self, services: Mapping[str, LocalService], order: Sequence[str], grace: float = 10.0
+        self,
+        services: Mapping[str, LocalService],
+        order: Sequence[str],
+        grace: float = 10.0,
+        *,
+        env: Mapping[str, str] | None = None,
+        stdout: Any = None,
     ) -> None:
-        self.services, self.order, self.grace = services, list(order), grace
+        self.services, self.order, self.grace = dict(services), list(order), grace
+        self.env, self.stdout = env, stdout
         self.running: list[ServiceProcess] = []
         self.stop_event = threading.Event()
         self._watcher: transport.AliveWatcher | None = None
         self._session: zenoh.Session | None = None
+        #: why the last start failed (the service named), for the caller's error message
+        self.failure: str | None = None
 
     def _fabric(self) -> transport.TransportConfig:
         """How the launcher itself joins: as the first service that connects somewhere does."""
-        env = dict(os.environ)
+        env = dict(os.environ if self.env is None else self.env)
         for name in self.order:
             if self.services[name].environment.get(transport.ENV_CONNECT):
                 env.update(self.services[name].environment)
@@ -209,25 +253,43 @@ class Launcher:
         cfg = transport.TransportConfig.from_env(env)
         return cfg.with_overrides(mode="client" if cfg.connect else "peer", listen=())
 
+    @property
+    def watcher(self) -> transport.AliveWatcher | None:
+        """The launcher's view of the liveliness tokens (once the first service started)."""
+        return self._watcher
+
     def up(self, timeout: float = 120.0) -> bool:
-        session = None
-        watcher = None
-        try:
-            for name in self.order:
-                if self.stop_event.is_set():
-                    return False
-                log.info("starting %s: %s", name, " ".join(self.services[name].command))
-                proc = ServiceProcess(self.services[name])
-                self.running.append(proc)
-                if watcher is None:
-                    session = self._fabric().open()
-                    watcher = transport.AliveWatcher(session, self._fabric().keys())
-                if not self._wait_ready(watcher, proc, timeout):
-                    return False
-                log.info("%s is alive", name)
-            return True
-        finally:
-            self._watcher, self._session = watcher, session
+        return all(self.start(name, timeout) for name in self.order)
+
+    def process(self, name: str) -> ServiceProcess | None:
+        return next((p for p in self.running if p.name == name), None)
+
+    def start(self, name: str, timeout: float = 120.0) -> bool:
+        """Start `name` and wait for its liveliness token (False, with `failure` set, when it does not come)."""
+        if self.stop_event.is_set():
+            return False
+        log.info("starting %s: %s", name, " ".join(self.services[name].command))
+        proc = ServiceProcess(self.services[name], self.env, self.stdout)
+        self.running.append(proc)
+        if self._watcher is None:
+            self._session = self._fabric().open()
+            self._watcher = transport.AliveWatcher(self._session, self._fabric().keys())
+        if not self._wait_ready(self._watcher, proc, timeout):
+            return False
+        log.info("%s is alive", name)
+        return True
+
+    def stop(self, name: str) -> int | None:
+        """Stop one running service and wait until its token is gone; its exit status (None: not running)."""
+        proc = self.process(name)
+        if proc is None:
+            return None
+        status = proc.stop(self.grace)
+        self.running.remove(proc)
+        if self._watcher is not None:
+            self._watcher.wait([name], 10.0, gone=True)
+        log.info("stopped %s (status %s)", name, status)
+        return status
 
     def _wait_ready(self, watcher: transport.AliveWatcher, proc: ServiceProcess, timeout: float) -> bool:
         waited = 0.0
@@ -236,27 +298,36 @@ class Launcher:
                 return True
             waited += 0.5
             if not proc.alive():
-                log.error("%s exited with status %s before it was ready", proc.name, proc.process.returncode)
+                self.failure = f"{proc.name} exited with status {proc.process.returncode} before it was ready"
+                log.error("%s", self.failure)
                 return False
             if self.stop_event.is_set():
+                self.failure = f"stopped while waiting for {proc.name}"
                 return False
-        log.error("%s declared no liveliness token within %.0f s", proc.name, timeout)
+        self.failure = f"{proc.name} declared no liveliness token within {timeout:.0f} s"
+        log.error("%s", self.failure)
         return False
+
+    def exited(self) -> ServiceProcess | None:
+        """A service that has exited on its own, if any."""
+        return next((p for p in self.running if not p.alive()), None)
 
     def watch(self) -> int:
         """Until a stop signal or a service's exit; returns the exit status of the launcher."""
         while not self.stop_event.wait(0.5):
-            for proc in self.running:
-                if not proc.alive():
-                    log.error("%s exited with status %s", proc.name, proc.process.returncode)
-                    return 1
+            proc = self.exited()
+            if proc is not None:
+                log.error("%s exited with status %s", proc.name, proc.process.returncode)
+                return 1
         return 0
 
     def down(self) -> None:
         if self._watcher is not None:
             self._watcher.close()
+            self._watcher = None
         if self._session is not None:
             self._session.close()
+            self._session = None
         for proc in reversed(self.running):
             status = proc.stop(self.grace)
             log.info("stopped %s (status %s)", proc.name, status)

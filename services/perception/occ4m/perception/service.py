@@ -9,7 +9,9 @@ episode's episode.json (`--episode`). A frame that cannot be decoded or perceive
 never published, and never stops the service. Frames are queued by the Zenoh callback and perceived on a
 worker thread in arrival order, one at a time, so the detections stream keeps the camera stream's order
 (the memory requires t never to decrease); `--frames latest` skips the frames a slow detector could not
-keep up with (a live camera), `--frames all` (default) perceives every one (recordings).
+keep up with (a live camera), `--frames all` (default) perceives every one (recordings). `--delay-ms`
+adds a fixed delay to every frame's detection (a slower perception host, e.g. the paper's 88 ms for SAM 3;
+benchmarks only).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import json
 import logging
 import os
 import threading
+import time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -46,9 +49,10 @@ class PerceptionService:
         perception: Perception,
         camera: str = "shoulder",
         frames: Literal["all", "latest"] = "all",
+        delay_s: float = 0.0,
     ) -> None:
         self.session, self.keys, self.perception = session, keys, perception
-        self.frames = frames
+        self.frames, self.delay_s = frames, delay_s
         self.accepted = 0
         self.skipped = 0
         self.rejected: Counter[str] = Counter()
@@ -91,6 +95,8 @@ class PerceptionService:
         try:
             header, rgb, depth = transport.decode_frame(payload, attachment)
             detections = self.perception.perceive_frame(rgb, header.camera, header.t, header.frame, depth)
+            if self.delay_s > 0:  # a slower detector host
+                time.sleep(self.delay_s)
         except (transport.FrameError, ImageError) as exc:
             self._reject("invalid_frame", str(exc))
             return None
@@ -171,8 +177,17 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         default="all",
         help="all: perceive every frame in order (recordings); latest: skip frames a slow detector missed",
     )
+    parser.add_argument(
+        "--delay-ms",
+        type=float,
+        default=0.0,
+        help="a fixed delay added to every frame's detection, ms (a slower perception host; benchmarks)",
+    )
     transport.add_arguments(parser)
-    return parser.parse_args(list(argv))
+    args = parser.parse_args(list(argv))
+    if not 0 <= args.delay_ms <= 60_000:
+        parser.error(f"--delay-ms must be in [0, 60000], not {args.delay_ms}")
+    return args
 
 
 def main(argv: Sequence[str]) -> int:
@@ -181,7 +196,9 @@ def main(argv: Sequence[str]) -> int:
     if isinstance(started, int):
         return started
     perception, cfg, session = started
-    service = PerceptionService(session, cfg.keys(), perception, args.camera, args.frames)
+    service = PerceptionService(
+        session, cfg.keys(), perception, args.camera, args.frames, args.delay_ms / 1000.0
+    )
     log.info(
         "perception on %s (%d phrases)", cfg.keys().camera_frame(args.camera), len(perception.vocabulary)
     )
