@@ -20,13 +20,13 @@ def env():
 
 
 class WithoutObstacles:
-    """The same env, reporting an empty static scene."""
+    """The same robot, reporting an empty static scene."""
 
-    def __init__(self, u) -> None:
-        self._u = u
+    def __init__(self, robot) -> None:
+        self._robot = robot
 
     def __getattr__(self, name):
-        return getattr(self._u, name)
+        return getattr(self._robot, name)
 
     def collision_boxes(self):
         return []
@@ -34,15 +34,17 @@ class WithoutObstacles:
 
 def test_a_tcp_pose_through_the_table_top_is_refused_because_of_the_table(env):
     from occ4m.executor.motion import ArmPlanner, MotionPlanningError, top_down_grasp
+    from occ4m.executor.robot import SimRobot
 
     env.reset(seed=0)
-    arm = ArmPlanner(env.unwrapped)
+    robot = SimRobot(env)
+    arm = ArmPlanner(robot)
     assert len(arm.obstacles) == 5  # table A's top and four legs
     above, through = (top_down_grasp(np.array([-0.1, -0.16, z]), 0.0) for z in (0.05, -0.02))
     assert len(arm.plan_to_pose(above)) > 1
     with pytest.raises(MotionPlanningError):
         arm.plan_to_pose(through)
-    assert len(ArmPlanner(WithoutObstacles(env.unwrapped)).plan_to_pose(through)) > 1
+    assert len(ArmPlanner(WithoutObstacles(robot)).plan_to_pose(through)) > 1
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -1,10 +1,17 @@
-"""The executor core: a plan, a live ManiSkill env and the memory in; skills run, cues out (paper Section
-2.3, Appendix A).
+"""The executor core: a plan, a robot and the live memory in; skills run, cues out (paper Section 2.3,
+Appendix A).
 
-    executor = Executor(env, plan, memory, perception)
+    executor = Executor(env, plan, memory, perception)   # in this process: a ManiSkill env, a local memory
     for cue in executor.run():          # every cue update, in order (what the shell publishes)
         ...
-    result = executor.result()          # native success (env.evaluate()), per-step figures
+    result = executor.result()          # native success (robot.evaluate()), per-step figures
+
+    execution = Execution(robot, eyes, plan)              # any Robot and Eyes: e.g. the live robot over
+    result = execution.execute()                          # Zenoh (occ4m.executor.remote), the same skills
+
+`Execution` runs a plan's skills against a `Robot` (`occ4m.executor.robot`) and `Eyes`
+(`occ4m.executor.eyes`); `Executor` is the in-process case: `SimRobot(env)` and `LocalEyes(env, memory,
+perception)`, the loop's clock going on one control step after the memory's newest frame.
 
 Closed loop (`occ4m.executor.loop`): every `frame_every` control steps the shoulder camera is rendered,
 perceived and folded into the memory; a `track_id` target is re-resolved from the live memory at
@@ -13,8 +20,9 @@ place (mplib, not the task planner: the plan is never asked for again). A `point
 place and never moves.
 
 Skills (`occ4m.executor.skills`, one module each, chosen by the step's skill word; motion planning, as in
-ManiSkill's own solutions): pick, place, drop, reset and navigate. The env is a task env of `occ4m.sim`
-(control mode `pd_joint_pos`) or anything with the members of `occ4m.executor.protocols.RobotEnv`.
+ManiSkill's own solutions): pick, place, drop, reset and navigate, written once against `Robot`. The env of
+`Executor` is a task env of `occ4m.sim` (control mode `pd_joint_pos`) or anything with the members of
+`occ4m.executor.protocols.RobotEnv`.
 """
 
 from __future__ import annotations
@@ -28,13 +36,15 @@ import numpy as np
 
 from occ4m.executor.binding import BindingError, CueBinder
 from occ4m.executor.config import ExecutorConfig
+from occ4m.executor.eyes import Eyes, LocalEyes
 from occ4m.executor.loop import LiveLoop
 from occ4m.executor.motion import MotionPlanningError
 from occ4m.executor.protocols import FramePerception, LiveMemory, RobotEnv
+from occ4m.executor.robot import Robot, RobotError, SimRobot
 from occ4m.executor.skills import get_skill
 from occ4m.schemas import Cue, Plan, PlanStep
 
-__all__ = ["ExecutionResult", "Executor", "StepResult"]
+__all__ = ["Execution", "ExecutionResult", "Executor", "StepResult"]
 
 
 @dataclass
@@ -64,29 +74,29 @@ class ExecutionResult:
     evaluation: dict[str, Any] = field(default_factory=dict)
 
 
-class Executor(LiveLoop):
-    """Runs one plan in a live env against a live memory. `run()` yields every cue update.
+class Execution(LiveLoop):
+    """Runs one plan on a robot against the live memory its eyes see. `run()` yields every cue update.
 
-    `perception` (an `occ4m.perception.Perception`, or anything with its `perceive_frame`) turns live
-    frames into detections for the memory; None leaves the memory as it is (no live updates).
-    `on_step(executor)` is called after every control step (tests use it to perturb the scene).
+    `on_step(execution)` is called after every control step (tests use it to perturb the scene);
+    `on_step_start(index, step)` / `on_step_end(result)` around every plan step (the service's status).
     """
 
     def __init__(
         self,
-        env: RobotEnv,
+        robot: Robot,
+        eyes: Eyes,
         plan: Plan,
-        memory: LiveMemory,
-        perception: FramePerception | None = None,
         config: ExecutorConfig | None = None,
-        on_step: Callable[[Executor], None] | None = None,
+        on_step: Callable[[Any], None] | None = None,
     ) -> None:
-        super().__init__(env, memory, perception, config or ExecutorConfig(), on_step)
+        super().__init__(robot, eyes, config or ExecutorConfig(), on_step)
         self.plan = plan
         self.t_start = self.t
         self.cue_updates = 0
         self.replans = 0
         self.step_results: list[StepResult] = []  # one per finished step
+        self.on_step_start: list[Callable[[int, PlanStep], None]] = []
+        self.on_step_end: list[Callable[[StepResult], None]] = []
         self._wall = 0.0
 
     def run(self) -> Iterator[Cue]:
@@ -104,6 +114,8 @@ class Executor(LiveLoop):
     def run_step(self, index: int, step: PlanStep) -> Generator[Cue, None, bool]:
         """One skill; returns (as the generator's value) whether it succeeded."""
         t0, w0, plans0, replans0 = self.t, time.perf_counter(), self.arm.calls, self.replans
+        for hook in list(self.on_step_start):
+            hook(index, step)
         seq = len(self.cues)  # the cue seq counts on across steps (one per cue of the episode)
         self.binder = CueBinder(index, step, chunk_s=self.config.chunk_s, seq=seq) if step.target else None
         error: str | None = None
@@ -111,23 +123,25 @@ class Executor(LiveLoop):
             if self.binder is not None:
                 yield from self.observe(force=True)
             ok = bool((yield from get_skill(step.skill)(self)))
-        except (MotionPlanningError, BindingError) as exc:  # unreachable, or the track is not in memory
+        except (MotionPlanningError, BindingError, RobotError) as exc:
+            # unreachable, the track is not in memory, or the robot's inputs stayed stale too long
             ok, error = False, str(exc)
-        self.step_results.append(
-            StepResult(
-                index=index,
-                skill=step.skill,
-                ok=ok,
-                sim_s=self.t - t0,
-                wall_s=time.perf_counter() - w0,
-                cue_updates=self.binder.updates if self.binder else 0,
-                arm_plans=self.arm.calls - plans0,
-                replans=self.replans - replans0,
-                error=error if error else (None if ok else f"{step.skill} failed"),
-            )
+        result = StepResult(
+            index=index,
+            skill=step.skill,
+            ok=ok,
+            sim_s=self.t - t0,
+            wall_s=time.perf_counter() - w0,
+            cue_updates=self.binder.updates if self.binder else 0,
+            arm_plans=self.arm.calls - plans0,
+            replans=self.replans - replans0,
+            error=error if error else (None if ok else f"{step.skill} failed"),
         )
+        self.step_results.append(result)
         if self.binder is not None:
             self.cue_updates += self.binder.updates
+        for end in list(self.on_step_end):
+            end(result)
         return ok
 
     def execute(self) -> ExecutionResult:
@@ -137,7 +151,7 @@ class Executor(LiveLoop):
         return self.result()
 
     def result(self) -> ExecutionResult:
-        evaluation = {k: _scalar(v) for k, v in self.u.evaluate().items()}
+        evaluation = {k: _scalar(v) for k, v in self.robot.evaluate().items()}
         return ExecutionResult(
             success=bool(evaluation.get("success", False)),
             steps=list(self.step_results),
@@ -148,6 +162,34 @@ class Executor(LiveLoop):
             wall_s=self._wall,
             evaluation=evaluation,
         )
+
+
+class Executor(Execution):
+    """Runs one plan in a live env in this process against a local memory: `SimRobot(env)` and
+    `LocalEyes(env, memory, perception)`.
+
+    `perception` (an `occ4m.perception.Perception`, or anything with its `perceive_frame`) turns live
+    frames into detections for the memory; None leaves the memory as it is (no live updates).
+    `on_step(executor)` is called after every control step (tests use it to perturb the scene).
+    """
+
+    def __init__(
+        self,
+        env: RobotEnv,
+        plan: Plan,
+        memory: LiveMemory,
+        perception: FramePerception | None = None,
+        config: ExecutorConfig | None = None,
+        on_step: Callable[[Executor], None] | None = None,
+    ) -> None:
+        config = config or ExecutorConfig()
+        self.env = env
+        self.u = env.unwrapped
+        self.memory, self.perception = memory, perception
+        last_t = memory.t
+        t0 = 0.0 if last_t is None else float(last_t) + float(self.u.control_timestep)
+        eyes = LocalEyes(env, memory, perception, config.camera, config.frame_every)
+        super().__init__(SimRobot(env, t0), eyes, plan, config, on_step)
 
 
 def _scalar(v: Any) -> Any:

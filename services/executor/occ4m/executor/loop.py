@@ -1,9 +1,11 @@
 """The closed perception loop under every skill (paper Section 2.3, Appendix A).
 
-One control step sends the current base, arm and gripper commands; every `frame_every` steps the camera is
-rendered, perceived and folded into the memory, and the active plan step's cue is re-grounded (at 0.8 s
-chunk boundaries, `CueBinder`) and reprojected into the new view. The skills (`occ4m.executor.skills`) only
-change the commands and step the loop; the cues it produces are what `Executor.run()` yields.
+One control step sends the current base, arm and gripper commands to the robot (`occ4m.executor.robot.
+Robot`: the env in this process, or the live robot over Zenoh); whenever a new camera frame is there
+(`occ4m.executor.eyes.Eyes`: rendered, perceived and folded in here every `frame_every` steps, or the
+memory service's snapshot of the robot's frame) the active plan step's cue is re-grounded (at 0.8 s chunk
+boundaries, `CueBinder`) and reprojected into the new view. The skills (`occ4m.executor.skills`) only
+change the commands and step the loop; the cues it produces are what `Execution.run()` yields.
 """
 
 from __future__ import annotations
@@ -15,9 +17,10 @@ import numpy as np
 
 from occ4m.executor.binding import CueBinder
 from occ4m.executor.config import ExecutorConfig
+from occ4m.executor.eyes import Eyes
 from occ4m.executor.motion import CLOSED, N_ARM, N_BASE, OPEN, ArmPlanner, FloatArray
-from occ4m.executor.protocols import FramePerception, LiveMemory, RobotEnv
 from occ4m.executor.render import draw_ring
+from occ4m.executor.robot import Robot
 from occ4m.geometry import Calibration
 from occ4m.schemas import CameraInfo, Cue, MemorySnapshot
 
@@ -26,30 +29,25 @@ class LiveLoop:
     """The robot under closed-loop control: commands, time, live frames, the memory and the active cue.
 
     `base_cmd` (x, y, yaw), `arm_cmd` (7 joints) and `gripper_cmd` (+1 open, -1 closed) are held between
-    control steps; `act()` sends them once. `on_step(loop)` is called with the loop (the executor) after every
-    control step (tests use it to perturb the scene).
+    control steps; `act()` sends them once. The loop's clock is the robot's. `on_step(loop)` is called with
+    the loop (the executor) after every control step (tests use it to perturb the scene).
     """
 
     def __init__(
         self,
-        env: RobotEnv,
-        memory: LiveMemory,
-        perception: FramePerception | None,
+        robot: Robot,
+        eyes: Eyes,
         config: ExecutorConfig,
         on_step: Callable[[Any], None] | None = None,
     ) -> None:
-        self.env = env
-        self.u = env.unwrapped
-        self.memory = memory
-        self.perception = perception
+        self.robot = robot
+        self.eyes = eyes
         self.config = config
         self.on_step = on_step
-        self.arm = ArmPlanner(self.u)
-        self.dt = float(self.u.control_timestep)
-        last_t = memory.t
-        self.t: float = 0.0 if last_t is None else float(last_t) + self.dt
-        last_frame = memory.snapshot().frame if last_t is not None else None
-        self.frame = 0 if last_frame is None else int(last_frame) + 1
+        self.arm = ArmPlanner(robot)
+        self.dt = float(robot.dt)
+        self.t: float = robot.t
+        self.frame = -1  # the newest frame looked at (-1: none yet)
         self.control_steps = 0
         q = self.arm.qpos()
         self.base_cmd = q[:N_BASE].copy()
@@ -62,32 +60,31 @@ class LiveLoop:
         self._snapshot: MemorySnapshot | None = None
 
     def act(self) -> Iterator[Cue]:
-        """One control step with the current commands, then the live updates when a frame is due."""
-        action = np.concatenate([self.base_cmd, self.arm_cmd, [self.gripper_cmd]]).astype(np.float32)
-        self.u.step(action)
+        """One control step with the current commands, then the live updates when a frame is there."""
+        self.robot.step(self.base_cmd, self.arm_cmd, self.gripper_cmd)
         self.control_steps += 1
-        self.t += self.dt
+        self.t = self.robot.t
         if self.on_step is not None:
             self.on_step(self)
-        if self.control_steps % self.config.frame_every == 0:
+        if self.eyes.due(self.control_steps):
             yield from self.observe()
 
     def observe(self, force: bool = False) -> Iterator[Cue]:
-        """Render the camera, update the memory from it, and re-ground / reproject the cue (`force`: read
+        """Take the current view (the memory folds it in), and re-ground / reproject the cue (`force`: read
         the memory now, as at the start of a step)."""
-        camera, rgb = self._capture(self.config.camera, keep=True)
-        self.frame += 1
-        self.frames += 1
-        if self.perception is not None:
-            detections = self.perception.perceive_frame(rgb, camera, t=self.t, frame=self.frame)
-            self.memory.step(detections)
+        look = self.eyes.look(self.t)
+        self.frame = look.frame
+        self.frames += int(look.new)
+        if look.rgb is not None:
+            self.last_rgb = look.rgb
+        if look.folded:
             self._snapshot = None
         if self.binder is None:
             return
         if self._snapshot is None or self.binder.due(self.t) or force:
-            self._snapshot = self.memory.snapshot()
+            self._snapshot = self.eyes.snapshot()
         cue = self.binder.cue(
-            self.t, self.frame, self._snapshot, Calibration.from_camera(camera), camera.name
+            self.t, self.frame, self._snapshot, Calibration.from_camera(look.camera), look.camera.name
         )
         self.cues.append(cue)
         yield cue
@@ -104,7 +101,7 @@ class LiveLoop:
 
     def render(self, camera: str) -> tuple[CameraInfo, np.ndarray]:
         """The current image and calibration of one robot camera (not fed to perception)."""
-        return self._capture(camera, keep=False)
+        return self.eyes.render(camera)
 
     def cue_image(self) -> np.ndarray | None:
         """The last shoulder image with the current cue drawn as a ring (what a policy would receive)."""
@@ -117,22 +114,3 @@ class LiveLoop:
         """The cued target's world point now (re-grounded at chunk boundaries)."""
         assert self.binder is not None and self.binder.world_point is not None
         return np.asarray(self.binder.world_point, dtype=np.float64)
-
-    def _capture(self, name: str, keep: bool) -> tuple[CameraInfo, np.ndarray]:
-        scene = self.u.scene
-        scene.update_render(update_sensors=True, update_human_render_cameras=False)
-        sensor = scene.sensors[name]
-        sensor.capture()
-        obs = sensor.get_obs(rgb=True, depth=False, position=False, segmentation=False)
-        params = sensor.get_params()
-        rgb = obs["rgb"][0].cpu().numpy().astype(np.uint8)
-        camera = CameraInfo(
-            name=name,
-            width=int(rgb.shape[1]),
-            height=int(rgb.shape[0]),
-            K=params["intrinsic_cv"][0].cpu().numpy().astype(np.float64).tolist(),
-            world_to_camera=params["extrinsic_cv"][0].cpu().numpy().astype(np.float64).tolist(),
-        )
-        if keep:
-            self.last_rgb = rgb
-        return camera, rgb

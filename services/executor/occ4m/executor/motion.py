@@ -4,20 +4,26 @@
 0.9, screw motions with an RRT-Connect fallback, top-down grasp poses built like `Panda.build_grasp_pose`,
 and the gripper driven by +1 (open) / -1 (closed).
 
-mplib plans for a fixed-base arm, so the planner's base pose is set to the arm mount (`panda_link0`) in
-the world frame before each plan: the mobile base may have moved since the last one. The static scene the
-env reports (`collision_boxes()`: table tops and legs, bin walls) is added once as box obstacles, in the
+Everything it needs of the robot comes through `occ4m.executor.robot.Robot` (joint positions, the mount
+pose, the collision boxes, the control period), so it plans the same for the env in this process and for
+the live robot over Zenoh. mplib plans for a fixed-base arm, so the planner's base pose is set to the arm
+mount (`panda_link0`) in the world frame before each plan: the mobile base may have moved since the last
+one. The static scene the robot reports (`collision_boxes()`: table tops and legs, bin walls) is added once as box obstacles, in the
 world frame, so no path and no inverse-kinematics solution passes through a table.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from occ4m.executor.protocols import Box, TaskEnv
+from occ4m.executor.protocols import Box
+
+if TYPE_CHECKING:
+    from occ4m.executor.robot import Robot
 
 FloatArray = NDArray[np.float64]
 
@@ -61,17 +67,16 @@ class ArmPath:
 
 
 class ArmPlanner:
-    """mplib over the Panda arm of the mobile Panda in a ManiSkill env (one sub-scene), with the env's static
-    scene as obstacles."""
+    """mplib over the Panda arm of the mobile Panda (`occ4m.executor.robot.Robot`: the env in this process
+    or the live robot over Zenoh), with the robot's static scene as obstacles."""
 
-    def __init__(self, env: TaskEnv, joint_vel_limits: float = 0.9, joint_acc_limits: float = 0.9) -> None:
-        # mplib and ManiSkill only where the skills drive a simulated arm (the executor's `sim` extra)
+    def __init__(self, robot: Robot, joint_vel_limits: float = 0.9, joint_acc_limits: float = 0.9) -> None:
+        # mplib and ManiSkill's robot description only where the skills plan arm motions (the `sim` extra)
         import mplib
         from mani_skill import PACKAGE_ASSET_DIR
 
-        self.env = env
-        self.robot = env.agent.robot
-        self.dt = float(env.control_timestep)
+        self.robot = robot
+        self.dt = float(robot.dt)
         # the arm-only Panda that the mobile Panda mounts (ManiSkill's own description)
         urdf = f"{PACKAGE_ASSET_DIR}/robots/panda/panda_v2.urdf"
         self.planner = mplib.Planner(
@@ -79,10 +84,9 @@ class ArmPlanner:
         )
         self.planner.joint_vel_limits = np.asarray(self.planner.joint_vel_limits) * joint_vel_limits
         self.planner.joint_acc_limits = np.asarray(self.planner.joint_acc_limits) * joint_acc_limits
-        self.obstacles = list(env.collision_boxes())
+        self.obstacles = list(robot.collision_boxes())
         for i, box in enumerate(self.obstacles):
             self.add_box(f"scene-{i}", box)
-        self._mount = next(link for link in self.robot.get_links() if link.get_name() == "panda_link0")
         self.calls = 0
 
     def add_box(self, name: str, box: Box) -> None:
@@ -95,10 +99,10 @@ class ArmPlanner:
 
     def qpos(self) -> FloatArray:
         """The robot's full qpos: base (3), arm (7), fingers (2)."""
-        return np.asarray(self.robot.get_qpos()[0].cpu().numpy(), dtype=np.float64)
+        return self.robot.qpos()
 
     def mount_pose(self) -> FloatArray:
-        return np.asarray(self._mount.pose.raw_pose[0].cpu().numpy(), dtype=np.float64)
+        return self.robot.mount_pose()
 
     def plan_to_pose(self, pose: FloatArray) -> ArmPath:
         """A path from the current arm configuration to a TCP pose in the world frame: a screw motion, or

@@ -37,7 +37,7 @@ from occ4m.executor.render import draw_ring
 from occ4m.schemas import SKILLS, Cue
 
 if TYPE_CHECKING:
-    from occ4m.executor.core import Executor
+    from occ4m.executor.core import Execution
 
 SHOULDER_KEY = "observation.images.base_0_rgb"
 WRIST_KEY = "observation.images.left_wrist_0_rgb"
@@ -129,7 +129,7 @@ def sim_actions(
     return out
 
 
-def live_observation(ex: Executor, skill: str) -> dict[str, Any]:
+def live_observation(ex: Execution, skill: str) -> dict[str, Any]:
     """The policy input now, from a running Executor: its last shoulder frame and cue, a fresh wrist
     frame, the robot's joint state and the skill word."""
     if ex.last_rgb is None:
@@ -139,7 +139,7 @@ def live_observation(ex: Executor, skill: str) -> dict[str, Any]:
     return observation_batch(ex.last_rgb, wrist, ex.arm.qpos(), skill, pixel)
 
 
-def policy_chunk(ex: Executor, skill: str, predict: Callable[[dict[str, Any]], Any]) -> Iterator[Cue]:
+def policy_chunk(ex: Execution, skill: str, predict: Callable[[dict[str, Any]], Any]) -> Iterator[Cue]:
     """One action chunk of a learned policy in the live loop: observe, `predict(batch)` a chunk, run its
     first 0.8 s (the cue keeps being reprojected and re-grounded meanwhile), yield the cues."""
     batch = live_observation(ex, skill)

@@ -16,29 +16,29 @@ from occ4m.executor.motion import N_ARM, N_BASE, ArmPath, FloatArray
 from occ4m.schemas import Cue
 
 if TYPE_CHECKING:
-    from occ4m.executor.core import Executor
+    from occ4m.executor.core import Execution
 
 
-def hold(ex: Executor, steps: int) -> Iterator[Cue]:
+def hold(ex: Execution, steps: int) -> Iterator[Cue]:
     """Keep every command for `steps` control steps."""
     for _ in range(steps):
         yield from ex.act()
 
 
-def follow(ex: Executor, path: ArmPath) -> Iterator[Cue]:
+def follow(ex: Execution, path: ArmPath) -> Iterator[Cue]:
     """Send an arm path, one configuration per control step."""
     for q in path.position:
         ex.arm_cmd = q.copy()
         yield from ex.act()
 
 
-def grip(ex: Executor, state: float) -> Iterator[Cue]:
+def grip(ex: Execution, state: float) -> Iterator[Cue]:
     """Open (+1) or close (-1) the gripper and give it time to get there."""
     ex.gripper_cmd = state
     yield from hold(ex, ex.config.gripper_steps)
 
 
-def reach(ex: Executor, pose_of: Callable[[FloatArray], FloatArray], track: bool = True) -> Iterator[Cue]:
+def reach(ex: Execution, pose_of: Callable[[FloatArray], FloatArray], track: bool = True) -> Iterator[Cue]:
     """Move the TCP to `pose_of(target point)`; with `track`, a re-grounded target that moved farther
     than `replan_tol_m` re-plans the rest of the way from where the arm is."""
     aim = ex.target_point()
@@ -57,7 +57,7 @@ def reach(ex: Executor, pose_of: Callable[[FloatArray], FloatArray], track: bool
     yield from hold(ex, ex.config.settle_steps // 2)
 
 
-def ready(ex: Executor) -> Iterator[Cue]:
+def ready(ex: Execution) -> Iterator[Cue]:
     """The arm to its ready pose above the table (`ExecutorConfig.ready_arm_qpos`), unless it is there."""
     pose = np.asarray(ex.config.ready_arm_qpos, dtype=np.float64)
     if np.abs(ex.arm.qpos()[N_BASE : N_BASE + N_ARM] - pose).max() > 0.05:
@@ -65,7 +65,7 @@ def ready(ex: Executor) -> Iterator[Cue]:
 
 
 def move_base(
-    ex: Executor, goal_xy: FloatArray, goal_of: Callable[[FloatArray], FloatArray] | None = None
+    ex: Execution, goal_xy: FloatArray, goal_of: Callable[[FloatArray], FloatArray] | None = None
 ) -> Iterator[Cue]:
     """Ramped straight-line base motion to `goal_xy` (heading kept). With `goal_of`, the goal is
     re-derived from the re-grounded target when it moved, and the ramp restarts from here."""
@@ -89,7 +89,7 @@ def move_base(
     yield from hold(ex, cfg.settle_steps)
 
 
-def bring_in_reach(ex: Executor) -> Iterator[Cue]:
+def bring_in_reach(ex: Execution) -> Iterator[Cue]:
     """Shift the base sideways when the target is beyond the arm's comfortable planar reach."""
     mount = ex.arm.mount_pose()[:2]
     d = ex.target_point()[:2] - mount
@@ -101,11 +101,11 @@ def bring_in_reach(ex: Executor) -> Iterator[Cue]:
     yield from move_base(ex, ex.arm.qpos()[:2] + side * shift)
 
 
-def grasp_yaw(ex: Executor) -> float:
+def grasp_yaw(ex: Execution) -> float:
     """Grasp yaw: fingers closing across the base's heading (the cubes are axis-aligned)."""
     return float(ex.base_cmd[2])
 
 
-def holding(ex: Executor) -> bool:
+def holding(ex: Execution) -> bool:
     """Something is between the fingers (they stopped short of closing)."""
     return bool(ex.arm.qpos()[N_BASE + N_ARM] > ex.config.held_min_width)

@@ -1,17 +1,37 @@
-"""`occ4m serve executor`: the executor's network shell: it keeps the current plan step's cue grounded in
-the live memory and publishes every cue update.
+"""`occ4m serve executor`: the robot controller. It runs the plan's skills itself against the live robot
+over Zenoh, with no handle on the simulator (docs/DESIGN.md, "The acting loop").
 
-    subscribes   occ4m/<robot>/memory/snapshot         the live memory (validated; the newest is kept)
-                 occ4m/<robot>/camera/<camera>/frame   only the CameraFrame header: time and calibration
-    queries      occ4m/<robot>/planner/plan            once, with `--goal`, at `--plan-at-frame` (or first track)
-    publishes    occ4m/<robot>/executor/cue            one Cue per camera frame while a step is active,
-                                                       congestion control BLOCK (no cue is ever dropped)
+    occ4m serve executor [--goal TEXT] [--plan PLAN.json] [--lockstep | --free-running]
+                         [--hold-timeout 30] [--camera shoulder] [--chunk 0.8] [--episodes N] [--cue-only]
+
+    subscribes   occ4m/<robot>/sim/episode              EpisodeStatus: waits for phase `acting` (goal from it)
+                 occ4m/<robot>/robot/state              RobotState (validated; the newest is kept)
+                 occ4m/<robot>/memory/snapshot          the live memory (validated; the newest is kept)
+                 occ4m/<robot>/camera/<camera>/frame    only the CameraFrame header is read: time, calibration
+                 occ4m/<robot>/@alive/*                 the perception and memory tokens (a hold when gone)
+    queries      occ4m/<robot>/planner/plan             once per episode (unless --plan)
+                 occ4m/<robot>/sim/evaluate             at the end, the native criterion (logged, in the status)
+    publishes    occ4m/<robot>/robot/command            one RobotCommand per control step, BLOCK
+                 occ4m/<robot>/executor/cue             every cue update, BLOCK
+                 occ4m/<robot>/executor/status          ExecutorStatus on every change and every 0.5 s
     liveliness   occ4m/<robot>/@alive/executor
 
-API for the skills (`occ4m.executor.core`): `ExecutorService.follow(plan)` starts at step 0;
-`advance()` moves to the next step (returns False after the last); `publish(cue)` sends a cue computed
-elsewhere (e.g. each cue of `Executor.run()`); `on_cue` hooks see every cue published. The shell never
-calls the planner twice for one plan (paper Section 2.3).
+One episode: wait for the robot's `acting` phase and for the memory's snapshot of the last observation
+frame, ask the planner once (`--goal`, else the episode's goal), then run the plan's skills
+(`occ4m.executor.core.Execution`) on `RemoteRobot` and `RemoteEyes` (`occ4m.executor.remote`): the same
+skills code as the in-process evaluation. Status: `idle` → `running` (step i) ⇄ `holding` (an input went
+stale: the robot holds its targets; the same step resumes when the inputs are fresh) → `done` (every step
+succeeded) or `failed` (with the reason: a step that failed, a track the memory lacks, a hold longer than
+`--hold-timeout`, no plan). Lockstep follows the robot's announced mode unless `--lockstep` /
+`--free-running` says it. After an episode it waits for the next one (`--episodes N`: exits after N).
+
+`--cue-only`: today's cue shell without a robot: the active plan step's cue bound against the live memory
+at every camera frame (a replayed recording), planned once with `--goal` at `--plan-at-frame`.
+
+API for the skills run elsewhere (`ExecutorService`): `follow(plan)` starts at step 0; `advance()` moves to
+the next step (returns False after the last); `publish(cue)` sends a cue computed elsewhere (e.g. each cue
+of `Executor.run()`); `on_cue` hooks see every cue published. The planner is never asked twice for one
+plan (paper Section 2.3).
 """
 
 from __future__ import annotations
@@ -19,18 +39,27 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import threading
+import time
+import uuid
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import zenoh
 from pydantic import ValidationError
 
 from occ4m import transport
 from occ4m.executor.binding import CHUNK_S, BindingError, CueBinder
+from occ4m.executor.config import ExecutorConfig
+from occ4m.executor.core import Execution, StepResult
+from occ4m.executor.remote import HOLD_TIMEOUT_S, WATCHED, Link, RemoteEyes, RemoteRobot
+from occ4m.executor.robot import RobotError
 from occ4m.geometry import Calibration
-from occ4m.schemas import Cue, MemorySnapshot, Plan
+from occ4m.schemas import Cue, ExecutorStatus, MemorySnapshot, Plan, PlanStep
 
 log = logging.getLogger("occ4m.executor.service")
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -146,6 +175,7 @@ class ExecutorService:
     def request_plan(self, goal: str, timeout: float = 60.0) -> Plan:
         """Ask `planner/plan` once for `goal` (the planner reads the memory itself)."""
         payload = json.dumps({"goal": goal})
+        self.counts["plan_requests"] += 1
         for reply in self.session.get(self.keys.plan, payload=payload, timeout=timeout):
             if reply.ok is not None:
                 return Plan.model_validate_json(reply.ok.payload.to_bytes())
@@ -161,20 +191,336 @@ class ExecutorService:
         self._publisher.undeclare()
 
 
+STATUS_EVERY_S = 0.5
+
+
+class StatusBoard:
+    """`executor/status`: published on every change and every `every_s` (DESIGN: at least once a second).
+    `update(**fields)` changes the status (extra fields beside ExecutorStatus's are kept: steps, counts)."""
+
+    def __init__(self, session: zenoh.Session, keys: transport.Keys, every_s: float = STATUS_EVERY_S) -> None:
+        self._pub = transport.reliable_publisher(session, keys.executor_status)
+        self._lock = threading.Lock()
+        self._fields: dict[str, Any] = {"state": "idle", "plan": None, "plan_id": None, "step": None}
+        self._fields["reason"] = None
+        self.history: list[str] = []  # the states in order (one entry per change of state)
+        self.on_publish: list[Callable[[dict[str, Any]], None]] = []
+        self._stop = threading.Event()
+        self._every = every_s
+        self._thread = threading.Thread(target=self._beat, name="occ4m-executor-status", daemon=True)
+        self._thread.start()
+
+    @property
+    def state(self) -> str:
+        with self._lock:
+            return str(self._fields["state"])
+
+    def update(self, **changes: Any) -> None:
+        with self._lock:
+            changed = any(self._fields.get(k) != v for k, v in changes.items())
+            if changes.get("state", self._fields["state"]) != self._fields["state"] or not self.history:
+                self.history.append(str(changes.get("state", self._fields["state"])))
+            self._fields.update(changes)
+        if changed:
+            self.publish()
+
+    def message(self) -> dict[str, Any]:
+        with self._lock:
+            fields = dict(self._fields)
+        plan = fields.get("plan")
+        fields["plan"] = plan.model_dump(mode="json", exclude_none=True) if isinstance(plan, Plan) else plan
+        fields["t"] = time.time()
+        ExecutorStatus.model_validate(fields)  # what goes out is a valid ExecutorStatus (extra fields kept)
+        return fields
+
+    def publish(self) -> None:
+        msg = self.message()
+        self._pub.put(json.dumps(msg, separators=(",", ":")), encoding=JSON)
+        for hook in list(self.on_publish):
+            hook(msg)
+
+    def _beat(self) -> None:
+        while not self._stop.wait(self._every):
+            try:
+                self.publish()
+            except Exception:
+                log.exception("executor status not published")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self._pub.undeclare()
+
+
+@dataclass
+class EpisodeRun:
+    """What one driven episode did (also the status's extra fields at the end)."""
+
+    task: str | None
+    seed: int | None
+    state: str = "failed"
+    reason: str | None = None
+    plan: Plan | None = None
+    steps: list[dict[str, Any]] = field(default_factory=list)
+    commands: int = 0
+    hold_commands: int = 0
+    holds: list[dict[str, Any]] = field(default_factory=list)
+    cues: int = 0
+    evaluation: dict[str, Any] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+class Controller:
+    """Drives the live robot through one episode after another (see the module docstring).
+
+    `shell` publishes the cues and asks the planner; `plan` (a Plan to follow instead of asking) and `goal`
+    (instead of the episode's) are optional; `lockstep` None follows the robot's announced mode.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: transport.Keys,
+        shell: ExecutorService,
+        *,
+        goal: str = "",
+        plan: Plan | None = None,
+        lockstep: bool | None = None,
+        hold_timeout: float = HOLD_TIMEOUT_S,
+        config: ExecutorConfig | None = None,
+        watch: Sequence[str] = WATCHED,
+        plan_timeout: float = 60.0,
+        memory_timeout: float = 30.0,
+    ) -> None:
+        self.session, self.keys, self.shell = session, keys, shell
+        self.goal, self.fixed_plan, self.lockstep = goal.strip(), plan, lockstep
+        self.hold_timeout, self.watch = hold_timeout, tuple(watch)
+        self.config = config or ExecutorConfig(camera=shell.camera, chunk_s=shell.chunk_s)
+        self.plan_timeout, self.memory_timeout = plan_timeout, memory_timeout
+        self.link = Link(session, keys, self.config.camera)
+        self.status = StatusBoard(session, keys)
+        self.runs: list[EpisodeRun] = []
+        self._seq = 0  # RobotCommand seq, increasing over every episode of this process
+        self._last_key: tuple[Any, ...] | None = None
+        self._saw_other_phase = True
+
+    # -- one episode ------------------------------------------------------------------------------------
+
+    def wait_for_episode(self, stop: threading.Event) -> dict[str, Any] | None:
+        """The EpisodeStatus of the next episode in phase `acting` (None when stopped)."""
+        link = self.link
+        while not stop.is_set():
+            with link.cond:
+                episode = link.episode
+                if episode is not None:
+                    key = (episode.get("task"), episode.get("seed"))
+                    if episode["phase"] != "acting":
+                        self._saw_other_phase = self._saw_other_phase or episode["phase"] == "observing"
+                    elif key != self._last_key or self._saw_other_phase:
+                        self._last_key, self._saw_other_phase = key, False
+                        return dict(episode)
+                link.cond.wait(0.25)
+        return None
+
+    def run_episode(self, episode: dict[str, Any]) -> EpisodeRun:
+        wall0 = time.monotonic()
+        run = EpisodeRun(task=episode.get("task"), seed=episode.get("seed"))
+        self.runs.append(run)
+        self.status.update(
+            state="idle",
+            plan=None,
+            plan_id=None,
+            step=None,
+            reason=None,
+            task=run.task,
+            seed=run.seed,
+            steps=[],
+            commands=0,
+            holds=0,
+            planner_queries=0,
+        )
+        try:
+            self._drive(episode, run)
+        except (RobotError, RuntimeError, ValueError, ValidationError) as exc:
+            run.state, run.reason = "failed", str(exc)
+            log.error("episode %s_%s failed: %s", run.task, run.seed, exc)
+        except Exception as exc:  # a bug fails the episode, never leaves the robot moving unobserved
+            log.exception("the executor failed")
+            run.state, run.reason = "failed", f"{type(exc).__name__}: {exc}"
+        run.wall_s = round(time.monotonic() - wall0, 3)
+        self.status.update(
+            state=run.state,
+            reason=run.reason,
+            steps=run.steps,
+            commands=run.commands,
+            holds=len(run.holds),
+            hold_events=run.holds[-20:],
+            cue_updates=run.cues,
+        )
+        log.info(
+            "episode %s_%s %s after %.1f s: %d commands, %d holds%s",
+            run.task,
+            run.seed,
+            run.state,
+            run.wall_s,
+            run.commands,
+            len(run.holds),
+            f" ({run.reason})" if run.reason else "",
+        )
+        return run
+
+    def _drive(self, episode: dict[str, Any], run: EpisodeRun) -> None:
+        link, status = self.link, self.status
+        announced = episode.get("lockstep")
+        lockstep = bool(announced) if self.lockstep is None else self.lockstep
+        if isinstance(announced, bool) and announced != lockstep:
+            raise RuntimeError(
+                f"the executor runs {'lockstep' if lockstep else 'free-running'}, the robot "
+                f"{'lockstep' if announced else 'free-running'} (--lockstep must match the robot's mode)"
+            )
+        # the memory has folded the observation phase in (lockstep: the robot waited for it already)
+        last = episode.get("frame")
+        want = int(last) if isinstance(last, int) else -1
+        if not link.wait(
+            lambda: link.snapshot is not None and link.snapshot_frame >= want, self.memory_timeout
+        ):
+            raise RuntimeError(
+                f"no memory/snapshot of frame {want} (the end of the observation phase) within "
+                f"{self.memory_timeout:g} s: is the memory service fed by perception?"
+            )
+        if self.fixed_plan is not None:
+            plan = self.fixed_plan
+        else:
+            goal = self.goal or str(episode.get("goal") or "")
+            if not goal:
+                raise RuntimeError("no goal: neither --goal nor the episode's EpisodeStatus gives one")
+            plan = self.shell.request_plan(goal, timeout=self.plan_timeout)
+        run.plan = plan
+        plan_id = uuid.uuid4().hex[:12]
+        status.update(plan=plan, plan_id=plan_id, planner_queries=self.shell.counts["plan_requests"])
+        log.info("plan %s: %s", plan_id, [s.skill for s in plan.steps])
+        robot = RemoteRobot(
+            link,
+            lockstep=lockstep,
+            scene=episode,
+            first_seq=self._seq,
+            hold_timeout=self.hold_timeout,
+            watch=self.watch,
+        )
+        try:
+            execution = Execution(robot, RemoteEyes(link, self.config.camera), plan, self.config)
+            current: dict[str, Any] = {"step": None}
+
+            def on_start(index: int, step: PlanStep) -> None:
+                current["step"] = index
+                status.update(state="running", step=index, reason=None)
+
+            def on_end(result: StepResult) -> None:
+                run.steps.append(_step_entry(result))
+                status.update(steps=list(run.steps), commands=robot.commands)
+
+            def on_hold(reason: str) -> None:
+                status.update(state="holding", reason=reason, holds=len(robot.holds))
+
+            def on_resume() -> None:
+                status.update(state="running", reason=None)
+
+            execution.on_step_start.append(on_start)
+            execution.on_step_end.append(on_end)
+            robot.on_hold.append(on_hold)
+            robot.on_resume.append(on_resume)
+            for cue in execution.run():
+                self.shell.publish(cue)
+                run.cues += 1
+        finally:
+            self._seq = robot.seq
+            run.commands, run.hold_commands = robot.commands, robot.hold_commands
+            run.holds = [
+                {"reason": h.reason, "t": round(h.t, 3), "seconds": round(h.seconds, 3), "resumed": h.resumed}
+                for h in robot.holds
+            ]
+            robot.close()
+        failed = next((s for s in run.steps if not s["ok"]), None)
+        for i in range(len(run.steps), len(plan.steps)):
+            run.steps.append({"skill": plan.steps[i].skill, "outcome": "not run", "ok": False})
+        run.evaluation = {
+            k: v for k, v in robot.evaluate().items() if isinstance(v, bool | int | float | str)
+        }
+        if failed is None:
+            run.state, run.reason = "done", None
+        else:
+            run.state = "failed"
+            run.reason = f"step {failed['index']} ({failed['skill']}): {failed.get('error') or 'failed'}"
+
+    def serve(self, stop: threading.Event, episodes: int | None = None) -> None:
+        """Run episodes until `stop` (or after `episodes` of them)."""
+        self.status.publish()
+        n = 0
+        while not stop.is_set() and (episodes is None or n < episodes):
+            episode = self.wait_for_episode(stop)
+            if episode is None:
+                return
+            self.run_episode(episode)
+            n += 1
+
+    def close(self) -> None:
+        self.status.close()
+        self.link.close()
+
+
+def _step_entry(result: StepResult) -> dict[str, Any]:
+    return {
+        "index": result.index,
+        "skill": result.skill,
+        "outcome": "ok" if result.ok else "failed",
+        "ok": result.ok,
+        "error": result.error,
+        "replans": result.replans,
+        "cue_updates": result.cue_updates,
+        "sim_s": round(result.sim_s, 3),
+        "wall_s": round(result.wall_s, 3),
+    }
+
+
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="occ4m serve executor", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--plan", type=Path, help="a Plan JSON to follow from the start")
-    parser.add_argument("--goal", default="", help="ask the planner for this goal once, see --plan-at-frame")
+    parser.add_argument("--plan", type=Path, help="a Plan JSON to follow instead of asking the planner")
+    parser.add_argument("--goal", default="", help="the goal to plan for (default: the episode's own)")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument(
+        "--lockstep", dest="lockstep", action="store_true", default=None, help="the robot runs lockstep"
+    )
+    mode.add_argument(
+        "--free-running", dest="lockstep", action="store_false", help="the robot runs at real time"
+    )
+    parser.add_argument(
+        "--hold-timeout",
+        type=float,
+        default=HOLD_TIMEOUT_S,
+        help=f"fail the step after holding this long, s (default {HOLD_TIMEOUT_S:g})",
+    )
+    parser.add_argument(
+        "--watch",
+        default=",".join(WATCHED),
+        help="services whose liveliness token gone holds the robot (comma-separated)",
+    )
+    parser.add_argument("--episodes", type=int, default=None, help="exit after this many episodes")
+    parser.add_argument("--cue-only", action="store_true", help="no robot: publish cues only (a replay)")
     parser.add_argument(
         "--plan-at-frame",
         type=int,
         default=-1,
-        help="plan when the memory has folded in this frame (default -1: as soon as it holds a track)",
+        help="--cue-only: plan when the memory has folded in this frame (default -1: once it holds a track)",
     )
     parser.add_argument("--camera", default="shoulder", help="camera whose view the cue is reprojected into")
     parser.add_argument("--chunk", type=float, default=CHUNK_S, help="re-grounding period, s (paper: 0.8)")
     transport.add_arguments(parser)
-    return parser.parse_args(list(argv))
+    args = parser.parse_args(list(argv))
+    if not (args.hold_timeout > 0 and math.isfinite(args.hold_timeout)):
+        parser.error("--hold-timeout must be a positive number of seconds")
+    if args.episodes is not None and args.episodes < 1:
+        parser.error("--episodes must be at least 1")
+    return args
 
 
 def main(argv: Sequence[str]) -> int:
@@ -192,6 +538,46 @@ def main(argv: Sequence[str]) -> int:
         return 1
     cfg, session = joined
     service = ExecutorService(session, cfg.keys(), args.camera, args.chunk)
+    if args.cue_only:
+        return _cue_only(args, plan, session, service)
+    controller = Controller(
+        session,
+        cfg.keys(),
+        service,
+        goal=args.goal,
+        plan=plan,
+        lockstep=args.lockstep,
+        hold_timeout=args.hold_timeout,
+        watch=[w for w in args.watch.split(",") if w],
+    )
+    stop = threading.Event()
+
+    def drive() -> None:
+        try:
+            controller.serve(stop, args.episodes)
+        finally:
+            stop.set()  # the last episode is over (--episodes): the process ends
+
+    worker = threading.Thread(target=drive, name="occ4m-executor")
+    service.declare_alive()
+    worker.start()
+    try:
+        transport.wait_for_signal(stop)
+    finally:
+        stop.set()
+        worker.join(timeout=10)
+        controller.close()
+        service.close()
+        session.close()
+    failed = [r for r in controller.runs if r.state != "done"]
+    log.info("executor stopped after %d episode(s), %d failed", len(controller.runs), len(failed))
+    return 0
+
+
+def _cue_only(
+    args: argparse.Namespace, plan: Plan | None, session: zenoh.Session, service: ExecutorService
+) -> int:
+    """Today's cue shell: no robot, cues bound against the live memory at every camera frame."""
     if plan is not None:
         service.follow(plan)
     elif args.goal.strip():

@@ -11,11 +11,11 @@ from occ4m.executor.skills.registry import register_skill
 from occ4m.schemas import Cue
 
 if TYPE_CHECKING:
-    from occ4m.executor.core import Executor
+    from occ4m.executor.core import Execution
 
 
 @register_skill("drop")
-def drop(ex: Executor) -> Generator[Cue, None, bool]:
+def drop(ex: Execution) -> Generator[Cue, None, bool]:
     cfg = ex.config
     yield from bring_in_reach(ex)
     yaw = grasp_yaw(ex)

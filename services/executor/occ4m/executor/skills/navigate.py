@@ -15,11 +15,11 @@ from occ4m.executor.skills.registry import register_skill
 from occ4m.schemas import Cue
 
 if TYPE_CHECKING:
-    from occ4m.executor.core import Executor
+    from occ4m.executor.core import Execution
 
 
 @register_skill("navigate")
-def navigate(ex: Executor) -> Generator[Cue, None, bool]:
+def navigate(ex: Execution) -> Generator[Cue, None, bool]:
     cfg = ex.config
     yaw = float(ex.base_cmd[2])
     c, s = math.cos(yaw), math.sin(yaw)

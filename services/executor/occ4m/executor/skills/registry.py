@@ -11,9 +11,9 @@ from occ4m.registry import Registry
 from occ4m.schemas import Cue
 
 if TYPE_CHECKING:
-    from occ4m.executor.core import Executor
+    from occ4m.executor.core import Execution
 
-Skill = Callable[["Executor"], Generator[Cue, None, bool]]
+Skill = Callable[["Execution"], Generator[Cue, None, bool]]
 
 #: name -> skill, in registration order.
 SKILLS: Registry[Skill] = Registry("skill")

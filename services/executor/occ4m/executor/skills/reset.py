@@ -1,5 +1,5 @@
-"""reset: gripper open, arm through its ready pose to the robot's own rest keyframe (ManiSkill
-`BaseAgent.keyframes["rest"]`: tucked out of the shoulder view). No target, no cue of its own."""
+"""reset: gripper open, arm through its ready pose to the robot's own rest keyframe (`Robot.rest_qpos`:
+ManiSkill's `BaseAgent.keyframes["rest"]`, tucked out of the shoulder view). No target, no cue of its own."""
 
 from __future__ import annotations
 
@@ -14,12 +14,12 @@ from occ4m.executor.skills.registry import register_skill
 from occ4m.schemas import Cue
 
 if TYPE_CHECKING:
-    from occ4m.executor.core import Executor
+    from occ4m.executor.core import Execution
 
 
 @register_skill("reset")
-def reset(ex: Executor) -> Generator[Cue, None, bool]:
-    rest = np.asarray(ex.u.agent.keyframes["rest"].qpos, dtype=np.float64)
+def reset(ex: Execution) -> Generator[Cue, None, bool]:
+    rest = np.asarray(ex.robot.rest_qpos(), dtype=np.float64)
     if ex.gripper_cmd != OPEN:
         yield from grip(ex, OPEN)
     yield from ready(ex)
