@@ -247,7 +247,12 @@ class Stack:
     def _start(self, names: Sequence[str]) -> None:
         for name in [n for n in self.launcher.order if n in names]:
             t0 = time.perf_counter()
+            if self.stop_event.is_set():
+                raise RunError("interrupted")
+            self.launcher.failure = None
             if not self.launcher.start(name, self.start_timeout):
+                if self.stop_event.is_set():
+                    raise RunError(f"interrupted while starting {name}")
                 raise RunError(self.launcher.failure or f"{name} did not come up")
             self.started_s[name] = round(time.perf_counter() - t0, 3)
 
@@ -353,7 +358,8 @@ class Observer:
         self.executor: ExecutorStatus | None = None
         self.executor_raw: dict[str, Any] | None = None
         self.executor_states: list[str] = []
-        self.phase_at: dict[str, float] = {}
+        self.phase_at: dict[str, float] = {}  # monotonic arrival of each phase's first status
+        self.phase_t: dict[str, float] = {}  # the robot's clock there
         self.first_command_at: float | None = None
         self.plan_at: float | None = None
         self.seen = threading.Event()  # an EpisodeStatus of this episode arrived
@@ -441,6 +447,7 @@ class Observer:
         with self.lock:
             self.episode = status
             self.phase_at.setdefault(status["phase"], time.monotonic())
+            self.phase_t.setdefault(status["phase"], float(status["t"]))
         self.seen.set()
         if status["phase"] == "done":
             self.done.set()
@@ -516,6 +523,7 @@ class Observer:
             out["observe_s"] = round(phase_at["acting"] - phase_at["observing"], 3)
         if "acting" in phase_at and "done" in phase_at:
             out["act_s"] = round(phase_at["done"] - phase_at["acting"], 3)
+            out["sim_s"] = round(self.phase_t["done"] - self.phase_t["acting"], 3)
         return out
 
     def close(self) -> None:
@@ -748,14 +756,16 @@ def main(argv: Sequence[str]) -> int:
             observer.started = time.monotonic()
             result = watch_episode(observer, args.timeout, stop, stack)
             result["router"] = stack.router
+            result["viewer"] = stack.viewer
             result["started_s"] = stack.started_s
         if got:
             result["error"] = f"interrupted by {signal.Signals(got[0]).name}"
         status = 2 if result.get("error") else (0 if result["success"] else 1)
         return emit(result, status)
     except RunError as exc:
-        log.error("%s", exc)
-        return emit(base | {"error": str(exc)}, 2)
+        error = f"interrupted by {signal.Signals(got[0]).name}" if got else str(exc)
+        log.error("%s", error)
+        return emit(base | {"error": error}, 2)
     except ValueError as exc:
         log.error("%s", exc)
         return emit(base | {"error": str(exc)}, 2)

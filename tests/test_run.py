@@ -1,0 +1,232 @@
+"""`occ4m run`: one live episode through the whole stack as real `occ4m serve` processes on a loopback router.
+
+The test's own session subscribes through the run's router and counts what went over the fabric (commands
+on robot/command, frames on camera/shoulder/frame, cues), independently of the run's JSON. T1 and T4 succeed
+by the native criterion in lockstep; a second `occ4m run --join` watches the same T1 episode. Perturbation:
+once the executor runs a plan, the test slides the pick target ~20 cm over `sim/perturb` (2 cm per camera
+frame, so the tracker follows it); the pick still succeeds, the planner was asked once, the cue moved.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from occ4m import transport
+from occ4m.schemas import ExecutorStatus
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOT = "robot-run"
+
+
+def occ4m_run(*args: str, port: int) -> subprocess.Popen[str]:
+    argv = [sys.executable, "-m", "occ4m", "run", "--router", f"tcp/127.0.0.1:{port}", "--robot", ROBOT]
+    return subprocess.Popen(
+        [*argv, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+def finish(proc: subprocess.Popen[str], timeout: float = 600) -> tuple[int, dict[str, Any], str]:
+    out, err = proc.communicate(timeout=timeout)
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert len(lines) == 1, f"stdout is not one JSON object: {out[-2000:]!r}\n{err[-3000:]}"
+    return proc.returncode, json.loads(lines[0]), err
+
+
+def closed(port: int) -> bool:
+    with socket.socket() as sock:
+        return sock.connect_ex(("127.0.0.1", port)) != 0
+
+
+class Counter:
+    """The test's own subscribers on the run's router."""
+
+    def __init__(self, port: int) -> None:
+        cfg = transport.TransportConfig.loopback(port, robot=ROBOT)
+        self.session = cfg.open()  # a client retries until the run's router listens
+        self.keys = cfg.keys()
+        self.commands = 0
+        self.frames = 0
+        self.cues: list[dict[str, Any]] = []
+        self.status: ExecutorStatus | None = None
+        self.lock = threading.Lock()
+        self.subs = [
+            self.session.declare_subscriber(self.keys.robot_command, self._command),
+            self.session.declare_subscriber(self.keys.camera_frame("shoulder"), self._frame),
+            self.session.declare_subscriber(self.keys.cue, self._cue),
+            self.session.declare_subscriber(self.keys.executor_status, self._status),
+        ]
+
+    def _command(self, _s: zenoh.Sample) -> None:
+        with self.lock:
+            self.commands += 1
+
+    def _frame(self, _s: zenoh.Sample) -> None:
+        with self.lock:
+            self.frames += 1
+
+    def _cue(self, s: zenoh.Sample) -> None:
+        with self.lock:
+            self.cues.append(json.loads(s.payload.to_bytes()))
+
+    def _status(self, s: zenoh.Sample) -> None:
+        self.status = ExecutorStatus.model_validate_json(s.payload.to_bytes())
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.undeclare()
+        self.session.close()
+
+
+@contextmanager
+def counted(port: int) -> Iterator[Counter]:
+    counter = Counter(port)
+    try:
+        yield counter
+    finally:
+        counter.close()
+
+
+def test_bad_arguments_are_an_error_with_one_json_object() -> None:
+    for args, why in [
+        ([], "--task and --seed"),
+        (["--task", "T1", "--seed", "0", "--timeout", "0"], "--timeout"),
+        (["--task", "T1", "--seed", "0", "--router", "tcp/10.1.2.3:7447"], "loopback"),
+        (["--task", "T1", "--seed", "0", "--router", "udp/nowhere"], "tcp/HOST:PORT"),
+    ]:
+        proc = subprocess.run(
+            [sys.executable, "-m", "occ4m", "run", *args],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert proc.returncode == 2, (args, proc.stderr)
+        result = json.loads(proc.stdout)
+        assert why in result["error"] and result["success"] is False
+
+
+def test_a_router_endpoint_in_use_is_refused() -> None:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.listen()
+        port = sock.getsockname()[1]
+        proc = subprocess.run(
+            [sys.executable, "-m", "occ4m", "run", "--task", "T1", "--seed", "0", "--router",
+             f"tcp/127.0.0.1:{port}"], cwd=ROOT, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    assert proc.returncode == 2
+    assert "in use" in json.loads(proc.stdout)["error"]
+
+
+@pytest.mark.sim
+def test_a_service_that_does_not_come_up_is_named_and_nothing_stays(tmp_path: Path) -> None:
+    compose = (ROOT / "compose.yaml").read_text()
+    broken = compose.replace(
+        'command: ["occ4m", "serve", "planner"]\n      environment:\n        <<: *local-fabric',
+        'command: ["occ4m", "serve", "planner", "--no-such-flag"]\n      environment:\n        <<: *local-fabric',
+    )
+    assert broken != compose
+    (tmp_path / "compose.yaml").write_text(broken)
+    port, http = transport.free_port(), transport.free_port()
+    proc = occ4m_run("--task", "T1", "--seed", "0", "--memory-port", str(http), "--file",
+                     str(tmp_path / "compose.yaml"), port=port)  # fmt: skip
+    status, result, err = finish(proc, 300)
+    assert status == 2, err[-3000:]
+    assert result["error"].startswith("planner exited with status 2"), result
+    assert closed(port) and closed(http)  # router and memory were stopped
+
+
+@pytest.mark.sim
+def test_sigterm_stops_every_service() -> None:
+    port, http = transport.free_port(), transport.free_port()
+    proc = occ4m_run("--task", "T1", "--seed", "0", "--memory-port", str(http), port=port)
+    cfg = transport.TransportConfig.loopback(port, robot=ROBOT)
+    session = cfg.open()
+    try:
+        with transport.AliveWatcher(session, cfg.keys()) as watcher:
+            assert watcher.wait(["router", "memory", "perception"], timeout=180), watcher.alive
+            proc.send_signal(signal.SIGTERM)
+            status, result, err = finish(proc, 120)
+            assert watcher.wait(["memory", "perception", "planner", "executor", "sim"], 10, gone=True)
+    finally:
+        session.close()
+    assert status == 2 and "interrupted" in result["error"], err[-3000:]
+    assert closed(port) and closed(http)
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["T1", "T4"])
+def test_an_episode_succeeds_through_the_services(task: str) -> None:
+    port = transport.free_port()
+    proc = occ4m_run("--task", task, "--seed", "0", "--lockstep", "--memory-port", "0", port=port)
+    with counted(port) as mine:
+        joined = None
+        if task == "T1":  # a second observer: `occ4m run --join` on the same episode
+            joined = occ4m_run("--join", "--task", task, "--seed", "0", "--timeout", "500", port=port)
+        status, result, err = finish(proc)
+        if joined is not None:
+            j_status, j_result, j_err = finish(joined, 60)
+    assert status == 0, f"{result}\n{err[-4000:]}"
+    assert result["success"] is True and result["done"] and result["task"] == task
+    assert [s["ok"] for s in result["steps"]] == [True] * len(result["steps"]) and result["steps"]
+    assert result["planner_queries"] == 1
+    assert result["commands"] > 0 and result["commands"] == mine.commands
+    assert result["frames"] > 0 and result["frames"] == mine.frames
+    assert result["cue_updates"] == len(mine.cues) > 0
+    assert result["rejected"] == {} and result["holds"] == 0
+    assert closed(port) and closed(int(result["viewer"].split(":")[2].split("/")[0]))
+    if joined is not None:
+        assert j_status == 0, j_err[-3000:]
+        assert (j_result["success"], j_result["commands"]) == (True, mine.commands)
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_target_slid_after_planning_is_still_picked_and_the_cue_follows_it() -> None:
+    port = transport.free_port()
+    proc = occ4m_run("--task", "T1", "--seed", "0", "--lockstep", "--allow-perturb", "--memory-port", "0",
+                     port=port)  # fmt: skip
+    replies = []
+    with counted(port) as mine:
+        deadline = time.monotonic() + 300
+        while not (mine.status and mine.status.state == "running" and mine.status.plan is not None):
+            assert time.monotonic() < deadline and proc.poll() is None, "no plan"
+            time.sleep(0.01)
+        while not any(c["step"] == 0 for c in mine.cues):  # the pick's first cue: the target bound
+            assert time.monotonic() < deadline and proc.poll() is None, "no cue"
+            time.sleep(0.01)
+        with mine.lock:
+            before = [c for c in mine.cues if c["step"] == 0]
+        for _ in range(10):  # 20 cm in 2 cm slides, one per camera frame: the tracker follows
+            frames = mine.frames
+            request = {"object": "red_cube", "delta": [0.0, 0.02, 0.0]}
+            got = list(mine.session.get(mine.keys.perturb, payload=json.dumps(request), timeout=10))
+            replies.append(json.loads(got[0].ok.payload.to_bytes()) if got and got[0].ok else got)
+            while mine.frames == frames and proc.poll() is None:
+                time.sleep(0.005)
+        status, result, err = finish(proc)
+    assert all(isinstance(r, dict) and r.get("ok") for r in replies), replies
+    assert status == 0, f"{result}\n{err[-4000:]}"
+    assert result["steps"][0]["skill"] == "pick" and result["steps"][0]["ok"]
+    assert result["success"] is True
+    assert result["planner_queries"] == 1
+    assert "'requests': 1" in err  # the planner's own count, logged when it stops
+    after = [c for c in mine.cues if c["step"] == 0]
+    assert before and len(after) > len(before)
+    moved = np.linalg.norm(np.subtract(after[-1]["world_point"], before[-1]["world_point"])[:2])
+    assert moved > 0.10, (before[-1], after[-1])
