@@ -36,7 +36,7 @@ T1_FRAMES = 13  # T1 seed 0's observation phase
 class Robot:
     """A router, this test's session, and `occ4m serve sim --live` as a subprocess; every sample recorded."""
 
-    def __init__(self, *flags: str, lockstep: bool) -> None:
+    def __init__(self, *flags: str, lockstep: bool, answer: bool = True, log: Path | None = None) -> None:
         self.port = transport.free_port()
         self.router = transport.TransportConfig.loopback(self.port, mode="router", robot=ROBOT).open()
         self.config = transport.TransportConfig.loopback(self.port, robot=ROBOT)
@@ -49,7 +49,7 @@ class Robot:
         self._snapshots: queue.Queue[tuple[float, int] | None] = queue.Queue()
         self._snap_pub = transport.reliable_publisher(self.session, self.keys.snapshot)
         self._cmd_pub = transport.reliable_publisher(self.session, self.keys.robot_command)
-        self.lockstep = lockstep
+        self.lockstep, self.answer = lockstep, answer
         self.subs = [
             self.session.declare_subscriber(self.keys.camera_frame("shoulder"), self._on_frame),
             self.session.declare_subscriber(self.keys.robot_state, self._on_state),
@@ -61,8 +61,9 @@ class Robot:
         self.tokens = [transport.declare_alive(self.session, self.keys, s) for s in ("perception", "memory")]
         env = {**os.environ, **self.config.env()}
         args = ["--live", "--task", TASK, "--seed", str(SEED), *(["--lockstep"] if lockstep else []), *flags]
+        self.log = None if log is None else log.open("wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "occ4m", "serve", "sim", *args], env=env, cwd=ROOT
+            [sys.executable, "-m", "occ4m", "serve", "sim", *args], env=env, cwd=ROOT, stderr=self.log
         )
 
     # what arrives
@@ -71,7 +72,7 @@ class Robot:
         with self.cond:
             self.frames.append((time.monotonic(), header))
             self.cond.notify_all()
-        if self.lockstep:
+        if self.lockstep and self.answer:
             self._snapshots.put((header.t, header.frame))
 
     def _answer_snapshots(self) -> None:  # the memory's part: one snapshot per frame
@@ -143,6 +144,8 @@ class Robot:
             self.proc.kill()
             code = None
         self._snapshots.put(None)
+        if self.log is not None:
+            self.log.close()
         self.session.close()
         self.router.close()
         return code
@@ -284,6 +287,70 @@ def test_free_running_robot_holds_when_commands_stop_and_has_no_perturb_key() ->
         assert robot.evaluate()["rejected"].get("stale", 0) <= 2  # every command answered a fresh state
     finally:
         assert robot.close() == 0
+
+
+def test_lockstep_robot_without_snapshots_stops_with_a_clear_error(tmp_path: Path) -> None:
+    robot = Robot("--snapshot-timeout", "2", lockstep=True, answer=False, log=tmp_path / "sim.log")
+    try:
+        assert robot.proc.wait(120) == 1
+        assert [h.frame for _, h in robot.frames] == [0], "published past a frame the memory never answered"
+        text = (tmp_path / "sim.log").read_text()
+        assert "no memory snapshot of frame 0" in text, text[-2000:]
+    finally:
+        robot.close()
+
+
+@pytest.mark.slow
+def test_live_observation_through_perception_and_memory_gives_the_recordings_history(tmp_path: Path) -> None:
+    """Lockstep, with the real perception and memory services: the memory's snapshot of the last
+    observation frame is the one the in-process pipeline gives for a recording of the same seed."""
+    from occ4m.memory.tracker import Memory
+    from occ4m.perception.episodes import perceive_episode, perception_for
+    from occ4m.recording import load_episode
+    from occ4m.sim.record import make_env, record_episode
+
+    env = make_env(TASK)
+    try:
+        episode = load_episode(record_episode(env, TASK, SEED, tmp_path))
+    finally:
+        env.close()
+    memory = Memory()
+    for frame in perceive_episode(episode, perception_for(episode)):
+        memory.step(frame)
+    expected = memory.snapshot_json()
+
+    port = transport.free_port()
+    router = transport.TransportConfig.loopback(port, mode="router", robot=ROBOT).open()
+    config = transport.TransportConfig.loopback(port, robot=ROBOT)
+    session = config.open()
+    keys = config.keys()
+    got: queue.Queue[bytes] = queue.Queue()
+    session.declare_subscriber(keys.snapshot, lambda sample: got.put(sample.payload.to_bytes()))
+    env_vars = {**os.environ, **config.env()}
+    services = [
+        ("memory", "--port", str(transport.free_port())),
+        ("perception", "--episode", str(tmp_path / f"{TASK}_{SEED}")),
+        ("sim", "--live", "--task", TASK, "--seed", str(SEED), "--lockstep"),
+    ]
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "occ4m", "serve", *argv], env=env_vars, cwd=ROOT)
+        for argv in services
+    ]
+    try:
+        frames = []
+        while len(frames) < episode.num_frames:
+            snapshot = got.get(timeout=120)
+            frames.append(json.loads(snapshot)["frame"])
+        assert frames == list(range(episode.num_frames))
+        assert snapshot == expected
+    finally:
+        codes = []
+        for proc in reversed(procs):  # upstream first: nothing is in flight when the memory stops
+            proc.terminate()
+            codes.insert(0, proc.wait(30))
+        session.close()
+        router.close()
+    assert codes == [0, 0, 0]
 
 
 def test_live_observation_phase_ends_where_the_recording_ends(tmp_path: Path) -> None:

@@ -279,6 +279,10 @@ class LiveEpisode:
         self.arm_limits = limits[self.arm_index]
         self.base_limits = limits[self.base_index]  # yaw is continuous: (-inf, inf)
         self._mount = next(link for link in robot.get_links() if link.get_name() == "panda_link0")
+        # what the executor plans with beside the states (EpisodeStatus extras): the static scene's boxes
+        # (pose [x, y, z, qw, qx, qy, qz], half size) and the rest keyframe (the reset skill's goal)
+        self.collision_boxes = [[p.tolist(), h.tolist()] for p, h in self.u.collision_boxes()]
+        self.rest_qpos = [float(x) for x in np.asarray(self.u.agent.keyframes["rest"].qpos).reshape(-1)]
 
     # observation phase
     def show(self, i: int) -> None:
@@ -420,7 +424,8 @@ class LiveRobot:
         self._wake = threading.Event()
         self._commands: queue.Queue[bytes] = queue.Queue()
         self._queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue()
-        self._snapshot_frame = -1
+        self._snapshot_frames: set[int] = set()  # frames whose snapshot arrived (observing)
+        self._step_s: list[float] = []  # wall time of each control step (with its frames and state)
         self._snapshot_lock = threading.Lock()
         self._end_requested: str | None = None
         self._status_due = 0.0
@@ -461,7 +466,7 @@ class LiveRobot:
             return
         if frame is not None:
             with self._snapshot_lock:
-                self._snapshot_frame = max(self._snapshot_frame, frame)
+                self._snapshot_frames.add(frame)
             self._wake.set()
 
     def _on_executor_status(self, sample: zenoh.Sample) -> None:
@@ -497,8 +502,11 @@ class LiveRobot:
             lockstep=self.lockstep,
             control_dt=self.sim.control_dt,
             frame_every=self.sim.frame_every,
+            collision_boxes=self.sim.collision_boxes,
+            rest_qpos=self.sim.rest_qpos,
             steps=self.steps,
             overruns=self.overruns,
+            timing=self.timing(),
             commands_accepted=self.gate.accepted,
             rejected=dict(self.gate.rejected),
             bad_inputs=dict(self.bad_inputs),
@@ -648,6 +656,8 @@ class LiveRobot:
                     next_at = time.monotonic()
                 next_at += DT
             self.t = i * DT
+            with self._snapshot_lock:  # only a snapshot that answers this frame counts
+                self._snapshot_frames.discard(i)
             self.sim.show(i)
             self.publish_frames(i)
             if i == 0:
@@ -657,7 +667,7 @@ class LiveRobot:
                 deadline = time.monotonic() + self.snapshot_timeout
                 while not self.stop.is_set():
                     with self._snapshot_lock:
-                        if self._snapshot_frame >= i:
+                        if i in self._snapshot_frames:
                             break
                     if time.monotonic() > deadline:
                         raise SnapshotTimeout(
@@ -711,12 +721,29 @@ class LiveRobot:
             self.step()
 
     def step(self) -> None:
+        started = time.perf_counter()
         self.sim.step(self.base_target, self.arm_target, self.gripper)
         self.steps += 1
         self.t = (self.sim.num_frames - 1) * DT + self.steps * self.sim.control_dt
         if self.steps % self.sim.frame_every == 0:
             self.publish_frames(self.sim.num_frames - 1 + self.steps // self.sim.frame_every)
         self.publish_state()
+        self._step_s.append(time.perf_counter() - started)
+        if len(self._step_s) > 1000:
+            del self._step_s[:500]
+
+    def timing(self) -> dict[str, float | None]:
+        """Wall time of the recent control steps (with the frames and state they publish), milliseconds;
+        the observation phase's frame rate."""
+        steps = np.asarray(self._step_s[-200:]) * 1e3
+        frames = steps[(self.steps - len(steps) + 1 + np.arange(len(steps))) % self.sim.frame_every == 0]
+        plain = steps[(self.steps - len(steps) + 1 + np.arange(len(steps))) % self.sim.frame_every != 0]
+        return {
+            "step_ms_median": float(np.median(plain)) if plain.size else None,
+            "frame_step_ms_median": float(np.median(frames)) if frames.size else None,
+            "step_ms_max": float(steps.max()) if steps.size else None,
+            "observe_hz": None if math.isnan(self.observe_hz) else round(self.observe_hz, 3),
+        }
 
     def finish(self) -> None:
         reason = self._end_requested or "stopped"
