@@ -28,9 +28,10 @@ rendered only when a frame is due). After the tokens of `--wait-for` are alive:
   for `HOLD_S` (0.25 s, robot clock) -> the watchdog holds: base target = the base where it is, arm and
   gripper at their last targets, `holding: true` (also before the first valid command). Lockstep: one step per
   valid command answering the state just published (the initial state, seq 0, goes out when acting starts).
-- done: when `executor/status` reports `done` or `failed` (or `--max-seconds` passed) the criterion is
-  judged and `EpisodeStatus` says `done` with `success`; no more steps, the last state is re-published and
-  `sim/evaluate` answers until SIGINT/SIGTERM (or at once exits with `--max-seconds`).
+- done: when `executor/status` reports `done` or `failed` the criterion is judged and `EpisodeStatus` says
+  `done` with `success`; no more steps, the last state is re-published once a second and `sim/evaluate`
+  answers until SIGINT/SIGTERM. `--max-seconds N` (counted from the first frame) ends the episode the same
+  way when it has not ended by then, and then exits (status 0).
 
 Refused commands (never stepped with) are counted by reason in every RobotState's `rejected` field, in
 EpisodeStatus's and `sim/evaluate`'s extra field `rejected` (beside `commands_accepted`), and logged at most once a second per reason: `malformed` (not JSON),
@@ -643,6 +644,7 @@ class LiveRobot:
     def observe(self) -> None:
         """The scripted frames: free-running one every DT (no burst after a late frame), lockstep each after
         the memory's snapshot of the one before."""
+        self._started = time.monotonic()  # --max-seconds counts from here
         self.set_phase("observing")
         next_at = time.monotonic()
         for i in range(self.sim.num_frames):
@@ -810,7 +812,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     live.add_argument("--allow-perturb", action="store_true", help="declare the sim/perturb queryable")
     live.add_argument(
-        "--max-seconds", type=float, default=None, help="end the episode and exit after this long"
+        "--max-seconds",
+        type=float,
+        default=None,
+        help="end the episode and exit this long after its first frame",
     )
     live.add_argument(
         "--snapshot-timeout",
