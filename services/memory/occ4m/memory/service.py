@@ -53,6 +53,10 @@ class MemoryService:
         self._queryable = session.declare_queryable(keys.history, self._on_history)
         self._subscriber = session.declare_subscriber(keys.detections, self._on_detections)
         self._token: zenoh.LivelinessToken | None = None
+        # publishers are used from Zenoh's and the HTTP server's threads: a put racing the undeclare of
+        # close() fails inside zenoh ("Already borrowed"), so both take this lock and nothing is put after
+        self._pub_lock = threading.Lock()
+        self._closed = False
 
     def declare_alive(self) -> None:
         self._token = transport.declare_alive(self.session, self.keys, "memory")
@@ -64,13 +68,18 @@ class MemoryService:
             log.exception("failed to fold in a detection frame")
 
     def _publish(self, update: Update) -> None:
-        self._snapshot.put(update.snapshot_json, encoding=JSON)
-        for event in update.events:
-            self._events.put(event.model_dump_json(), encoding=JSON)
+        with self._pub_lock:
+            if self._closed:
+                return
+            self._snapshot.put(update.snapshot_json, encoding=JSON)
+            for event in update.events:
+                self._events.put(event.model_dump_json(), encoding=JSON)
 
     def _publish_reset(self) -> None:
         """A reset (`POST /reset`) starts a new episode: subscribers see the empty snapshot at once."""
-        self._snapshot.put(self.store.snapshot_json(), encoding=JSON)
+        with self._pub_lock:
+            if not self._closed:
+                self._snapshot.put(self.store.snapshot_json(), encoding=JSON)
 
     def _on_history(self, query: zenoh.Query) -> None:
         query.reply(self.keys.history, self.store.snapshot_json(), encoding=JSON)
@@ -84,8 +93,10 @@ class MemoryService:
             self.store.on_update.remove(self._publish)
         if self._publish_reset in self.store.on_reset:
             self.store.on_reset.remove(self._publish_reset)
-        self._snapshot.undeclare()
-        self._events.undeclare()
+        with self._pub_lock:
+            self._closed = True
+            self._snapshot.undeclare()
+            self._events.undeclare()
 
 
 class HttpServer:
