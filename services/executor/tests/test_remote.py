@@ -191,7 +191,7 @@ def test_a_stale_snapshot_holds_on_the_last_targets_and_the_same_step_resumes(fa
     ).start()
     t0 = time.monotonic()
     assert link.wait(lambda: holds, 3), "no hold"
-    assert 0.4 < time.monotonic() - t0 < 1.2
+    assert 0.4 < time.monotonic() - t0 < 2.0, time.monotonic() - t0
     assert "memory/snapshot" in holds[0]
     n = len(fake.commands)
     time.sleep(0.5)

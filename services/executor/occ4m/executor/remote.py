@@ -260,6 +260,7 @@ class RemoteRobot:
 
     `scene` carries what the robot announces of itself beside its states (the extra fields of its
     `EpisodeStatus`): `collision_boxes` ([[pose 7], [half size 3]], world frame) and `rest_qpos` (12).
+    `stop` set makes the next wait raise RobotError (the service shuts down).
     """
 
     def __init__(
@@ -274,8 +275,10 @@ class RemoteRobot:
         snapshot_timeout: float = SNAPSHOT_TIMEOUT_S,
         watch: Sequence[str] = WATCHED,
         first_state_timeout: float = 30.0,
+        stop: threading.Event | None = None,
     ) -> None:
         self.link, self.lockstep = link, lockstep
+        self.stop = stop or threading.Event()
         self.hold_timeout, self.state_timeout, self.snapshot_timeout = (
             hold_timeout,
             state_timeout,
@@ -409,6 +412,8 @@ class RemoteRobot:
         """Return once every input is fresh and nothing is awaited; hold meanwhile (module docstring)."""
         link = self.link
         while True:
+            if self.stop.is_set():
+                raise RobotError("the executor was stopped")
             with link.cond:
                 now = time.monotonic()
                 reason = self.stale_reason(now)

@@ -235,7 +235,10 @@ class StatusBoard:
 
     def publish(self) -> None:
         msg = self.message()
-        self._pub.put(json.dumps(msg, separators=(",", ":")), encoding=JSON)
+        with self._lock:
+            if self._stop.is_set():
+                return
+            self._pub.put(json.dumps(msg, separators=(",", ":")), encoding=JSON)
         for hook in list(self.on_publish):
             hook(msg)
 
@@ -247,7 +250,8 @@ class StatusBoard:
                 log.exception("executor status not published")
 
     def close(self) -> None:
-        self._stop.set()
+        with self._lock:
+            self._stop.set()
         self._thread.join(timeout=2)
         self._pub.undeclare()
 
@@ -300,6 +304,7 @@ class Controller:
         self.link = Link(session, keys, self.config.camera)
         self.status = StatusBoard(session, keys)
         self.runs: list[EpisodeRun] = []
+        self.stop = threading.Event()
         self._seq = 0  # RobotCommand seq, increasing over every episode of this process
         self._last_key: tuple[Any, ...] | None = None
         self._saw_other_phase = True
@@ -406,6 +411,7 @@ class Controller:
             first_seq=self._seq,
             hold_timeout=self.hold_timeout,
             watch=self.watch,
+            stop=self.stop,
         )
         try:
             execution = Execution(robot, RemoteEyes(link, self.config.camera), plan, self.config)
@@ -454,6 +460,7 @@ class Controller:
 
     def serve(self, stop: threading.Event, episodes: int | None = None) -> None:
         """Run episodes until `stop` (or after `episodes` of them)."""
+        self.stop = stop
         self.status.publish()
         n = 0
         while not stop.is_set() and (episodes is None or n < episodes):

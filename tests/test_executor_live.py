@@ -1,0 +1,250 @@
+"""The executor across the fabric: T1 seed 0 driven by `occ4m serve executor` against the live robot, every
+part a real process (`occ4m router`, `occ4m serve memory|perception|planner|executor|sim --live`) on a
+loopback router, lockstep. Success by the native criterion (`sim/evaluate`).
+
+Safety (docs/DESIGN.md, "The acting loop"): while the pick is under way the perception service is killed
+(SIGKILL), or the memory service (restarted from its journal), or the robot's state stream stops (SIGSTOP
+of the robot): `executor/status` says `holding` within 1 s, the robot stays still, and once the input is
+back the same step of the same plan resumes (the planner asked once) and the episode succeeds.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from occ4m import transport
+from occ4m.recording import episode_dir, load_episode
+from occ4m.schemas import ExecutorStatus, RobotState
+
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOT = "robot-drive"
+TASK, SEED = "T1", 0
+
+
+class Stack:
+    """The processes of one live episode and this test's subscribers (every status, state and episode)."""
+
+    def __init__(self, tmp: Path, recordings: Path, lockstep: bool = True) -> None:
+        self.tmp, self.lockstep = tmp, lockstep
+        self.episode = episode_dir(recordings, TASK, SEED)
+        meta = load_episode(self.episode).meta
+        covers = sorted({o.label for o in meta.objects if o.kind == "cover"})
+        self.memory_config = tmp / "memory.json"
+        self.memory_config.write_text(json.dumps({"cover_labels": covers} if covers else {}))
+        self.places = tmp / "places.json"
+        self.places.write_text(json.dumps(meta.places()))
+        self.journal = tmp / "memory.sqlite"
+        port = transport.free_port()
+        self.env = {**os.environ, **transport.TransportConfig.loopback(port, robot=ROBOT).env()}
+        router_env = {
+            **os.environ,
+            **transport.TransportConfig.loopback(port, mode="router", robot=ROBOT).env(),
+        }
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.killed = {"executor"}  # processes allowed to end (the executor after its one episode)
+        self.procs["router"] = self._spawn(["router", "--listen", f"tcp/127.0.0.1:{port}"], router_env)
+        self.session = transport.TransportConfig.loopback(port, robot=ROBOT).open()
+        self.keys = transport.Keys(ROBOT)
+        self.cond = threading.Condition()
+        self.statuses: list[tuple[float, ExecutorStatus, dict[str, Any]]] = []
+        self.states: list[tuple[float, RobotState]] = []
+        self.episodes: list[dict[str, Any]] = []
+        self.subs = [
+            self.session.declare_subscriber(self.keys.executor_status, self._on_status),
+            self.session.declare_subscriber(self.keys.robot_state, self._on_state),
+            self.session.declare_subscriber(self.keys.episode, self._on_episode),
+        ]
+        self.watcher = transport.AliveWatcher(self.session, self.keys)
+        for name in ("memory", "perception", "planner", "executor"):
+            self.start(name)
+        assert self.watcher.wait(["memory", "perception", "planner", "executor"], 120), self.watcher.alive
+        self.start("sim")
+
+    def _spawn(self, args: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
+        return subprocess.Popen([sys.executable, "-m", "occ4m", *args], env=env, cwd=ROOT)
+
+    def start(self, name: str) -> None:
+        lock = ["--lockstep"] if self.lockstep else []
+        args = {
+            "memory": ["serve", "memory", "--port", "-1", "--journal", str(self.journal)],
+            "perception": ["serve", "perception", "--episode", str(self.episode)],
+            "planner": ["serve", "planner", "--places", str(self.places)],
+            "executor": ["serve", "executor", *lock, "--episodes", "1"],
+            "sim": ["serve", "sim", "--live", "--task", TASK, "--seed", str(SEED), *lock]
+            + ["--wait-for", "perception,memory,planner,executor"],
+        }[name]
+        if name == "memory":
+            args += ["--config", str(self.memory_config)]
+        self.procs[name] = self._spawn(args, self.env)
+
+    # what arrives
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        raw = sample.payload.to_bytes()
+        status = ExecutorStatus.model_validate_json(raw)
+        with self.cond:
+            self.statuses.append((time.monotonic(), status, json.loads(raw)))
+            self.cond.notify_all()
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        state = RobotState.model_validate_json(sample.payload.to_bytes())
+        with self.cond:
+            self.states.append((time.monotonic(), state))
+            self.cond.notify_all()
+
+    def _on_episode(self, sample: zenoh.Sample) -> None:
+        with self.cond:
+            self.episodes.append(json.loads(sample.payload.to_bytes()))
+            self.cond.notify_all()
+
+    def wait_until(self, what: Callable[[], Any], timeout: float, message: str) -> Any:
+        deadline = time.monotonic() + timeout
+        with self.cond:
+            while not (got := what()):
+                died = [n for n, p in self.procs.items() if p.poll() is not None and n not in self.killed]
+                assert not died, f"{died} exited; {message}"
+                left = deadline - time.monotonic()
+                assert left > 0, f"timed out: {message} (last status {self.last_status()})"
+                self.cond.wait(min(left, 0.5))
+            return got
+
+    def last_status(self) -> ExecutorStatus | None:
+        return self.statuses[-1][1] if self.statuses else None
+
+    def done(self) -> dict[str, Any] | None:
+        return next((e for e in reversed(self.episodes) if e["phase"] == "done"), None)
+
+    def evaluate(self) -> dict[str, Any]:
+        [reply] = list(self.session.get(self.keys.evaluate, timeout=20))
+        assert reply.ok is not None
+        return dict(json.loads(reply.ok.payload.to_bytes()))
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.undeclare()
+        self.watcher.close()
+        for name in ("sim", "executor", "planner", "perception", "memory", "router"):
+            proc = self.procs.get(name)
+            if proc is None or proc.poll() is not None:
+                continue
+            os.kill(proc.pid, signal.SIGCONT)
+            proc.terminate()
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self.session.close()
+
+
+@pytest.fixture
+def stack(tmp_path: Path, recordings: Path) -> Iterator[Stack]:
+    s = Stack(tmp_path, recordings)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def finish(stack: Stack, timeout: float = 600.0) -> dict[str, Any]:
+    """Wait for the episode's end; the executor's last status and the verdict, checked."""
+    done = stack.wait_until(stack.done, timeout, "the episode did not end")
+    final = stack.last_status()
+    assert final is not None and final.state == "done", final
+    evaluation = stack.evaluate()
+    assert done["success"] is True and evaluation["success"] is True, (done, evaluation)
+    assert evaluation["rejected"] == {}, evaluation  # every command the executor sent was taken
+    return done
+
+
+def test_T1_seed_0_in_lockstep_succeeds_by_the_native_criterion(stack: Stack) -> None:
+    done = finish(stack)
+    statuses = [s for _, s, _ in stack.statuses]
+    states = [s.state for s in statuses]
+    assert states[0] == "idle" and "running" in states and "holding" not in states
+    assert {s.plan_id for s in statuses if s.plan_id} == {statuses[-1].plan_id}  # one plan
+    raw = stack.statuses[-1][2]
+    assert raw["planner_queries"] == 1
+    assert [s["skill"] for s in raw["steps"]] == ["pick", "place"] and all(s["ok"] for s in raw["steps"])
+    assert raw["commands"] == done["commands_accepted"] > 100
+    assert raw["cue_updates"] > 0
+    # the status went out at least once a second while acting
+    times = [t for t, s, _ in stack.statuses if s.state in ("running", "holding")]
+    assert max(np.diff(times)) < 1.0
+
+
+def still(states: list[RobotState]) -> tuple[float, float]:
+    """How far the arm (rad) and the base (m) moved over these states."""
+    arm = np.array([s.arm for s in states])
+    base = np.array([s.base[:2] for s in states])
+    return float(np.abs(arm - arm[0]).max()), float(np.abs(base - base[0]).max())
+
+
+@pytest.mark.parametrize("fault", ["perception", "memory", "robot"])
+def test_a_stale_input_during_the_pick_holds_the_robot_and_the_same_step_resumes(
+    stack: Stack, fault: str
+) -> None:
+    # the pick is under way: running step 0 and the robot has moved for a while
+    running = stack.wait_until(
+        lambda: next((s for _, s, _ in stack.statuses if s.state == "running" and s.step == 0), None),
+        400,
+        "the executor never ran the pick",
+    )
+    n0 = len(stack.states)
+    stack.wait_until(lambda: len(stack.states) > n0 + 60, 120, "the robot did not move")
+    killed_at = time.monotonic()
+    proc = stack.procs["sim" if fault == "robot" else fault]
+    stack.killed.add(fault)
+    os.kill(proc.pid, signal.SIGSTOP if fault == "robot" else signal.SIGKILL)
+    holding_at, holding, _ = stack.wait_until(
+        lambda: next((x for x in stack.statuses if x[0] > killed_at and x[1].state == "holding"), None),
+        10,
+        "no holding status",
+    )
+    assert holding_at - killed_at < 1.0, holding_at - killed_at
+    assert holding.step == 0 and holding.plan_id == running.plan_id and holding.reason
+    print(f"{fault}: holding after {holding_at - killed_at:.3f} s: {holding.reason}")
+    time.sleep(1.5)
+    # the robot stops while held: the executor commands the same targets again, the arm's PD control
+    # catches up its lag behind the last target (up to ~0.1 rad at 1 rad/s) and settles there
+    with stack.cond:
+        held = [s for t, s in stack.states if t > holding_at]
+    settled = [s for s in held if s.t > held[0].t + 0.6] if held else []  # 0.6 s of the robot's clock
+    assert stack.last_status().state == "holding"
+    if held:  # (a stopped robot publishes no states at all)
+        arm, base = still(held)
+        assert arm < 0.15 and base < 1e-3, (arm, base, len(held))
+    if len(settled) > 1:
+        arm, base = still(settled)
+        assert arm < 5e-4 and base < 1e-4, (arm, base, len(settled))
+    if fault == "robot":
+        os.kill(proc.pid, signal.SIGCONT)
+    else:
+        proc.wait()
+        stack.start(fault)
+        stack.killed.discard(fault)
+    back = time.monotonic()
+    resumed = stack.wait_until(
+        lambda: next((s for t, s, _ in stack.statuses if t > back and s.state == "running"), None),
+        120,
+        "the executor did not resume",
+    )
+    assert resumed.step == 0 and resumed.plan_id == running.plan_id  # the same step, not re-planned
+    finish(stack)
+    raw = stack.statuses[-1][2]
+    assert raw["planner_queries"] == 1
+    assert raw["holds"] >= 1 and all(s["ok"] for s in raw["steps"])
