@@ -1,6 +1,6 @@
 """The executor across the fabric: T1 seed 0 driven by `occ4m serve executor` against the live robot, every
 part a real process (`occ4m router`, `occ4m serve memory|perception|planner|executor|sim --live`) on a
-loopback router, lockstep. Success by the native criterion (`sim/evaluate`).
+loopback router, lockstep and free-running. Success by the native criterion (`sim/evaluate`).
 
 Safety (docs/DESIGN.md, "The acting loop"): while the pick is under way the perception service is killed
 (SIGKILL), or the memory service (restarted from its journal), or the robot's state stream stops (SIGSTOP
@@ -39,8 +39,10 @@ TASK, SEED = "T1", 0
 class Stack:
     """The processes of one live episode and this test's subscribers (every status, state and episode)."""
 
-    def __init__(self, tmp: Path, recordings: Path, lockstep: bool = True) -> None:
-        self.tmp, self.lockstep = tmp, lockstep
+    def __init__(
+        self, tmp: Path, recordings: Path, lockstep: bool = True, executor: tuple[str, ...] = ()
+    ) -> None:
+        self.tmp, self.lockstep, self.executor_args = tmp, lockstep, list(executor)
         self.episode = episode_dir(recordings, TASK, SEED)
         meta = load_episode(self.episode).meta
         covers = sorted({o.label for o in meta.objects if o.kind == "cover"})
@@ -84,7 +86,7 @@ class Stack:
             "memory": ["serve", "memory", "--port", "-1", "--journal", str(self.journal)],
             "perception": ["serve", "perception", "--episode", str(self.episode)],
             "planner": ["serve", "planner", "--places", str(self.places)],
-            "executor": ["serve", "executor", *lock, "--episodes", "1"],
+            "executor": ["serve", "executor", *lock, "--episodes", "1", *self.executor_args],
             "sim": ["serve", "sim", "--live", "--task", TASK, "--seed", str(SEED), *lock]
             + ["--wait-for", "perception,memory,planner,executor"],
         }[name]
@@ -152,8 +154,8 @@ class Stack:
 
 
 @pytest.fixture
-def stack(tmp_path: Path, recordings: Path) -> Iterator[Stack]:
-    s = Stack(tmp_path, recordings)
+def stack(request: pytest.FixtureRequest, tmp_path: Path, recordings: Path) -> Iterator[Stack]:
+    s = Stack(tmp_path, recordings, lockstep=getattr(request, "param", True))
     try:
         yield s
     finally:
@@ -171,7 +173,8 @@ def finish(stack: Stack, timeout: float = 600.0) -> dict[str, Any]:
     return done
 
 
-def test_T1_seed_0_in_lockstep_succeeds_by_the_native_criterion(stack: Stack) -> None:
+@pytest.mark.parametrize("stack", [True, False], ids=["lockstep", "free-running"], indirect=True)
+def test_T1_seed_0_succeeds_by_the_native_criterion(stack: Stack) -> None:
     done = finish(stack)
     statuses = [s for _, s, _ in stack.statuses]
     states = [s.state for s in statuses]
@@ -181,6 +184,7 @@ def test_T1_seed_0_in_lockstep_succeeds_by_the_native_criterion(stack: Stack) ->
     assert raw["planner_queries"] == 1
     assert [s["skill"] for s in raw["steps"]] == ["pick", "place"] and all(s["ok"] for s in raw["steps"])
     assert raw["commands"] == done["commands_accepted"] > 100
+    assert done["lockstep"] is stack.lockstep
     assert raw["cue_updates"] > 0
     # the status went out at least once a second while acting
     times = [t for t, s, _ in stack.statuses if s.state in ("running", "holding")]
@@ -248,3 +252,22 @@ def test_a_stale_input_during_the_pick_holds_the_robot_and_the_same_step_resumes
     raw = stack.statuses[-1][2]
     assert raw["planner_queries"] == 1
     assert raw["holds"] >= 1 and all(s["ok"] for s in raw["steps"])
+
+
+def test_a_plan_naming_a_track_the_memory_lacks_fails_that_step_with_the_reason(
+    tmp_path: Path, recordings: Path
+) -> None:
+    plan = tmp_path / "plan.json"
+    plan.write_text(
+        json.dumps({"steps": [{"skill": "pick", "target": {"track_id": "obj-999"}}, {"skill": "reset"}]})
+    )
+    stack = Stack(tmp_path, recordings, executor=("--plan", str(plan)))
+    try:
+        done = stack.wait_until(stack.done, 300, "the episode did not end")
+        final = stack.statuses[-1][2]
+        assert final["state"] == "failed" and "obj-999" in final["reason"], final
+        assert final["step"] == 0 and final["planner_queries"] == 0  # --plan: the planner is not asked
+        assert [s["outcome"] for s in final["steps"]] == ["failed", "not run"]
+        assert done["success"] is False and done["commands_accepted"] == 0  # the robot never moved
+    finally:
+        stack.close()
