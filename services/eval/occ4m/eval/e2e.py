@@ -4,7 +4,8 @@ The episode's env is restored to where the recording ended and the motion-planni
 (``occ4m.executor.Executor``) runs the plan closed-loop: live shoulder frames update the method's
 memory and track targets are re-grounded at chunk boundaries. Success is the environment's native criterion
 (``BaseTaskEnv.evaluate``: 8 cm for T1/T1c/T3, 12 cm for T2/T5/T6 with resting height, T4 a grasp of the
-right cover).
+right cover). The skills are the ones `occ4m serve executor` runs against the live robot over Zenoh: here
+``Executor`` gives them the env in this process (``SimRobot``) and the method's memory (``LocalEyes``).
 
 What feeds the memory during execution:
 

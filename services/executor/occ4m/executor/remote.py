@@ -221,6 +221,11 @@ class Link:
 
     # -- reading ----------------------------------------------------------------------------------------
 
+    def refused(self) -> dict[str, int]:
+        """The inputs refused so far, by kind."""
+        with self.cond:
+            return dict(self.counts)
+
     @property
     def snapshot_frame(self) -> int:
         """The newest snapshot's frame (-1: none yet, or a snapshot without frames)."""

@@ -205,6 +205,8 @@ class StatusBoard:
         self._fields["reason"] = None
         self.history: list[str] = []  # the states in order (one entry per change of state)
         self.on_publish: list[Callable[[dict[str, Any]], None]] = []
+        #: more fields read at every publish (the executor's refusal counts)
+        self.extra: Callable[[], dict[str, Any]] = dict
         self._stop = threading.Event()
         self._every = every_s
         self._thread = threading.Thread(target=self._beat, name="occ4m-executor-status", daemon=True)
@@ -225,8 +227,9 @@ class StatusBoard:
             self.publish()
 
     def message(self) -> dict[str, Any]:
+        extra = self.extra()  # outside the lock: it may take the link's
         with self._lock:
-            fields = dict(self._fields)
+            fields = {**extra, **self._fields}
         plan = fields.get("plan")
         fields["plan"] = plan.model_dump(mode="json", exclude_none=True) if isinstance(plan, Plan) else plan
         fields["t"] = time.time()
@@ -303,6 +306,7 @@ class Controller:
         self.plan_timeout, self.memory_timeout = plan_timeout, memory_timeout
         self.link = Link(session, keys, self.config.camera)
         self.status = StatusBoard(session, keys)
+        self.status.extra = lambda: {"refused": self.link.refused()}
         self.runs: list[EpisodeRun] = []
         self.stop = threading.Event()
         self._seq = 0  # RobotCommand seq, increasing over every episode of this process
