@@ -177,6 +177,9 @@ def test_lockstep_robot_observes_then_executes_only_valid_commands(lockstep_robo
     assert status["task"] == TASK and status["goal"] == "Put the red cube where the green cube was."
     assert state0.seq == 0 and len(state0.arm) == 7 and state0.control_dt == pytest.approx(0.05)
     assert state0.frame == T1_FRAMES - 1 and state0.holding and state0.rejected == {}
+    # waiting for its first command, the robot repeats that state (same seq and t) for a late executor
+    robot.wait_until(lambda: len(robot.states) >= 2, 5, "the waiting robot did not repeat its state")
+    assert robot.states[1] == state0
 
     # every kind of bad command is refused and counted; the robot does not step
     lo_joint4 = -0.0698  # panda_joint4's upper limit is just below zero

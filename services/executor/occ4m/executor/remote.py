@@ -145,6 +145,8 @@ class Link:
             )
             return
         with self.cond:
+            if self.state is not None and state.seq == self.state.seq and state.t == self.state.t:
+                return  # the robot repeating its state while it waits (lockstep): nothing new, not a replay
             if self.state is not None and state.seq <= self.state.seq:
                 stale = self.state.seq
                 self.counts["replayed_state"] += 1

@@ -432,6 +432,7 @@ class LiveRobot:
         self._status_due = 0.0
         self._started = time.monotonic()
         self._last_state: bytes | None = None
+        self._state_sent = 0.0
         self._frame_pubs = {
             c: transport.reliable_publisher(session, keys.camera_frame(c)) for c in sim.cameras
         }
@@ -549,6 +550,7 @@ class LiveRobot:
         self._last_state = state.model_dump_json().encode()
         self.gate.published(self.seq, self.t)
         self._state_pub.put(self._last_state, encoding=JSON)
+        self._state_sent = time.monotonic()
 
     # the loop's chores between steps
     def service(self) -> None:
@@ -697,6 +699,10 @@ class LiveRobot:
                 cmd = self.take_commands()
                 if cmd is None:
                     self.wait(0.5)
+                    if self._last_state is not None and time.monotonic() - self._state_sent >= 1.0:
+                        # the same state again (same seq and t), for an executor that joins late
+                        self._state_pub.put(self._last_state, encoding=JSON)
+                        self._state_sent = time.monotonic()
                     continue
             else:
                 next_at += sim.control_dt
