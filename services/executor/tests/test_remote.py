@@ -271,7 +271,8 @@ def test_invalid_and_replayed_states_are_refused_and_counted(fabric):
     pub.put(b"{not json")
     pub.put(json.dumps({**good, "arm": [0.0] * 6, "seq": 100}))  # wrong arm
     pub.put(json.dumps({**good, "base": None, "seq": 101}))  # no base
-    pub.put(json.dumps(good))  # replayed: seq not newer
+    pub.put(json.dumps(good))  # the robot repeating its state (lockstep, waiting): neither taken nor refused
+    pub.put(json.dumps({**good, "t": good["t"] + 0.05}))  # replayed: seq not newer
     pub.put(json.dumps({**good, "t": float("nan"), "seq": 102}).replace("NaN", '"nan"'))
     assert link.wait(lambda: sum(link.counts.values()) >= 5, 5), link.counts
     assert link.counts["invalid_state"] == 4 and link.counts["replayed_state"] == 1
