@@ -2,10 +2,12 @@
 
     occ4m eval --tasks T1,T1b,T1c,T2,T3,T4,T5,T6 --seeds 0-49 --out DIR [--planner rules]
                [--oracle memory|plan|actions] [--methods occ4m,oracle-memory,...|all] [--e2e]
-               [--recordings DIR] [--jobs N]
+               [--recordings DIR] [--jobs N] [--via in-process|services]
 
 Without ``--oracle`` or ``--methods`` the method is OCC4M; ``--oracle`` names one diagnostic instead;
-``--methods`` any list (``all``: every method, FrameSamp only where a VLM backend is configured). Episodes
+``--methods`` any list (``all``: every method, FrameSamp only where a VLM backend is configured). With ``--e2e
+--via services`` OCC4M's end-to-end part runs live through the services, one stack of ``occ4m serve``
+processes for the whole run, episodes one after another in lockstep (``occ4m.eval.services``). Episodes
 missing from the recordings folder are recorded first. Writes ``DIR/results.json``, ``DIR/results.md``,
 ``DIR/figures/`` and one result file per method and episode under ``DIR/episodes/`` (a rerun resumes).
 """
@@ -14,8 +16,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 from occ4m.eval.e2e import executor_available
 from occ4m.eval.harness import EvalConfig, Results, default_recordings, evaluate
@@ -49,6 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--oracle", choices=sorted(oracles()), help="evaluate this diagnostic instead of OCC4M")
     ap.add_argument("--methods", help=f"comma list of {', '.join(METHODS)}, or all")
     ap.add_argument("--e2e", action="store_true", help="also execute each plan from the recorded end state")
+    ap.add_argument(
+        "--via",
+        choices=("in-process", "services"),
+        default="in-process",
+        help="with --e2e: execute in-process (default) or live through the services (occ4m run's stack)",
+    )
     ap.add_argument("--recordings", type=Path, help="recordings folder (default: a cache keyed by the sim)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes")
     ap.add_argument("--detector", default="offline", help="perception detector: offline (default) or sam3")
@@ -67,6 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     if not seeds:
         raise SystemExit("occ4m eval: --seeds names no seed")
     methods = parse_methods(args.methods, args.oracle)
+    if args.via == "services" and not args.e2e:
+        raise SystemExit("occ4m eval: --via services is the end-to-end part's: give --e2e too")
+    if args.via == "services" and args.jobs > 1:
+        print("occ4m eval: --via services runs one stack, episodes in turn: --jobs 1", file=sys.stderr)
+        args.jobs = 1
     cfg = EvalConfig(
         tasks=tasks,
         seeds=seeds,
@@ -80,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             framesamp_k=args.framesamp_k,
         ),
         e2e=args.e2e,
+        via=args.via,
         jobs=max(1, min(args.jobs, os.cpu_count() or 1)),
         progress=not args.no_progress,
         block=max(1, args.block),
@@ -92,7 +108,10 @@ def main(argv: list[str] | None = None) -> int:
         primary = cfg.methods[0] if cfg.methods else "occ4m"
         return write_reports(build_results(results, config, primary), tasks, args.out)
 
-    results = evaluate(cfg, on_block=report)
+    if args.via == "services":
+        results = _evaluate_via_services(cfg, report)
+    else:
+        results = evaluate(cfg, on_block=report)
     summary = build_results(results, config, cfg.methods[0] if cfg.methods else "occ4m")
     js, md = write_reports(summary, tasks, args.out)
     print(md.read_text())
@@ -103,6 +122,21 @@ def main(argv: list[str] | None = None) -> int:
         for f in figs:
             print(f"figure:  {f}")
     return 0
+
+
+def _evaluate_via_services(cfg: EvalConfig, report: Any) -> Results:
+    """`evaluate` with the services' stack stopped at the end, also on SIGTERM or SIGINT."""
+    from occ4m.eval import services  # Zenoh and httpx: only for --via services
+
+    def on_term(signum: int, _frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        return evaluate(cfg, on_block=report)
+    finally:
+        services.close()
+        signal.signal(signal.SIGTERM, previous)
 
 
 def write_qualitative(cfg: EvalConfig, results: Results, tasks: list[str]) -> list[Path]:

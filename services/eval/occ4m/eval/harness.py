@@ -3,7 +3,8 @@
 ``evaluate(tasks, seeds, methods, out)`` makes sure each episode is recorded (``occ4m.sim.record.
 record_many`` into the recordings folder), replays it to every method, scores the memory decision
 (``occ4m.eval.metrics``) and, with ``e2e``, executes the plan from the episode's recorded end state
-(``occ4m.eval.e2e``). One result file per method and episode, ``out/episodes/<method>/<task>_<seed>.json``,
+(``occ4m.eval.e2e``; with ``via="services"`` OCC4M's plans run live through the services instead,
+``occ4m.eval.services``). One result file per method and episode, ``out/episodes/<method>/<task>_<seed>.json``,
 is written as soon as it is known, so an interrupted run resumes where it stopped; a file made under
 another configuration is recomputed.
 """
@@ -28,6 +29,10 @@ from occ4m.eval.metrics import Decision, MemoryScore, MetricConfig, memory_succe
 from occ4m.recording import episode_dir, load_episode
 from occ4m.sim.record import record_many, source_hash
 
+#: the methods whose end-to-end part ``via="services"`` runs through the services (the oracles need the
+#: simulator's state: they execute in-process)
+VIA_SERVICES = ("occ4m",)
+
 #: ``{method: {task: {seed: result record}}}``
 Results = dict[str, dict[str, dict[int, dict[str, Any]]]]
 
@@ -48,6 +53,8 @@ class EvalConfig:
     run: RunConfig = field(default_factory=RunConfig)
     metric: MetricConfig = field(default_factory=MetricConfig)
     e2e: bool = False
+    #: where the end-to-end part runs: "in-process" (the executor core on a local env) or "services"
+    via: str = "in-process"
     jobs: int = 1
     progress: bool = True
     block: int = 5  # seeds recorded and evaluated together
@@ -55,11 +62,18 @@ class EvalConfig:
     def __post_init__(self) -> None:
         for m in self.methods:
             get_method(m)  # an unknown name is refused here, with the registered ones
+        if self.via not in ("in-process", "services"):
+            raise ValueError(f"via {self.via!r} is neither in-process nor services")
+
+    def via_services(self, method: str) -> bool:
+        return self.e2e and self.via == "services" and method in VIA_SERVICES
 
     def method_key(self, method: str) -> dict[str, Any]:
         """What a method's result depends on (a stored result under another key is recomputed): the
         metric threshold, whether plans are executed, and the run settings the method registered."""
         base = {"method": method, "threshold_m": self.metric.threshold_m, "e2e": self.e2e}
+        if self.via_services(method):
+            base["via"] = "services"
         return base | get_method(method).key_of(self.run)
 
     def describe(self) -> dict[str, Any]:
@@ -71,6 +85,7 @@ class EvalConfig:
             "run": asdict(self.run),
             "memory_threshold_m": self.metric.threshold_m,
             "e2e": self.e2e,
+            "e2e_via": self.via if self.e2e else None,
         }
 
 
@@ -127,7 +142,12 @@ def evaluate_episode(cfg: EvalConfig, task: str, seed: int, methods: Sequence[st
         output = cache[runner]
         score: MemoryScore = memory_success(episode.meta, output.decision, cfg.metric)
         e2e: dict[str, Any] | None = None
-        if cfg.e2e:
+        if cfg.via_services(m):
+            # here, not at the top: Zenoh and httpx (the services' transport) stay off in-process hosts
+            from occ4m.eval.services import run_e2e_services
+
+            e2e = run_e2e_services(episode, m, output)
+        elif cfg.e2e:
             e2e = run_e2e(episode, m, output)
         record = {
             "task": task,
