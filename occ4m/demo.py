@@ -1,18 +1,20 @@
 """`make demo` (`python -m occ4m.demo`): the whole loop over Zenoh on the embedded defaults.
 
 1. records a few seeds of every task condition (once; cached like `occ4m eval`'s recordings);
-2. per condition, `occ4m up --only memory,perception,planner` launches the services as local processes
-   (router, memory, offline-detector perception with the condition's vocabulary, rules planner), joined
-   only through a loopback Zenoh router;
-3. per episode: the memory is reset (POST /reset), the recorded shoulder frames are published as a camera
-   driver would (`occ4m.sim.service.FramePlayer`), perception's detections flow into the memory service,
-   and once the last frame is folded in the planner is queried once over `planner/plan`;
-4. the plan's memory decision is scored (paper Appendix C); for the first seed of each condition the plan
-   is also executed by the motion-planning executor from the recording's end state, with a local memory
-   that mirrors the service's (it folds the same detections received over Zenoh);
+2. starts one stack of services as local processes, as `occ4m run` does (`occ4m.run.Stack` through
+   `occ4m.eval.services`: router, memory with its viewer, offline-detector perception, rules planner,
+   executor), joined only through a loopback Zenoh router; the viewer's address is printed first;
+3. per condition and seed, the memory decision: the memory is reset (POST /reset), the recorded shoulder
+   frames are published as a camera driver would (`occ4m.sim.service.FramePlayer`), perception's
+   detections flow into the memory service, and once the last frame is folded in the planner is queried
+   once over `planner/plan`; the plan's memory decision is scored (paper Appendix C);
+4. for the first seed of each condition, the end-to-end episode runs live through the services: the robot
+   (`occ4m serve sim --live`, lockstep) plays the observation phase, the executor service plans once and
+   drives it over `robot/command` (the viewer shows its camera, cues and plan meanwhile); success is the
+   task's native criterion;
 5. writes results.json / results.md / figures like `occ4m eval` and prints the table and figure paths.
 
-    python -m occ4m.demo [--seeds 0-1] [--tasks all] [--out out/demo] [--e2e-seeds 1]
+    python -m occ4m.demo [--seeds 0-1] [--tasks all] [--out out/demo] [--e2e-seeds 1] [--memory-port 8765]
 """
 
 from __future__ import annotations
@@ -20,9 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import secrets
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -30,82 +30,43 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import httpx
 from tqdm import tqdm
 
 from occ4m import transport
-from occ4m.eval.e2e import run_e2e
 from occ4m.eval.harness import EvalConfig, default_recordings, result_path
 from occ4m.eval.methods import MethodOutput, decision_from_plan, memory_config
 from occ4m.eval.metrics import Decision, memory_success
 from occ4m.eval.report import bar_chart, build_results, qualitative_figure, write_reports
+from occ4m.eval.services import ServicesRunner, same_plan
 from occ4m.memory.tracker import Memory
-from occ4m.perception import Perception, PerceptionConfig
-from occ4m.perception.episodes import object_heights, perception_for
+from occ4m.perception.episodes import object_heights
 from occ4m.recording import Episode, episode_dir, load_episode
-from occ4m.schemas import DetectionFrame, MemoryConfig, MemorySnapshot, Plan
+from occ4m.run import EpisodeSetup, port_in_use
+from occ4m.schemas import DetectionFrame, MemorySnapshot, Plan
 from occ4m.sim.record import parse_seeds, parse_tasks, record_many
 from occ4m.sim.service import FramePlayer
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-class Services:
-    """`occ4m up --only memory,perception,planner` for one vocabulary, and a client session to it."""
-
-    def __init__(self, robot: str, vocabulary: Sequence[str], heights: dict[str, float]) -> None:
-        self.router_port, self.http_port = transport.free_port(), transport.free_port()
-        self.token = secrets.token_hex(16)
-        env = {
-            **os.environ,
-            "OCC4M_ROUTER_PORT": str(self.router_port),
-            "OCC4M_MEMORY_PORT": str(self.http_port),
-            "OCC4M_ROBOT": robot,
-            "OCC4M_VOCABULARY": ",".join(vocabulary),
-            "OCC4M_HEIGHTS": json.dumps(heights),  # each class's plane height, as in-process perception
-            "OCC4M_API_TOKEN": self.token,
-        }
-        self.up = subprocess.Popen(
-            [sys.executable, "-m", "occ4m", "up", "--only", "memory,perception,planner"],
-            env=env,
-            cwd=ROOT,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-        )
-        self.config = transport.TransportConfig.loopback(self.router_port, robot=robot)
-        self.session = self.config.open()  # a client retries until the launcher's router listens
-        self.keys = self.config.keys()
-        with transport.AliveWatcher(self.session, self.keys) as watcher:
-            if not watcher.wait(["router", "memory", "perception", "planner"], timeout=180):
-                self.close()
-                raise RuntimeError(f"services did not come up (alive: {sorted(watcher.alive)})")
-
-    def reset(self, config: MemoryConfig) -> None:
-        r = httpx.post(
-            f"http://127.0.0.1:{self.http_port}/reset",
-            content=config.model_dump_json(),
-            headers={"Authorization": f"Bearer {self.token}", "Content-Type": "application/json"},
-            timeout=30,
-        )
-        r.raise_for_status()
-
-    def close(self) -> None:
-        try:
-            self.session.close()
-        finally:
-            if self.up.poll() is None:
-                self.up.send_signal(signal.SIGTERM)
-                try:
-                    self.up.wait(60)
-                except subprocess.TimeoutExpired:
-                    self.up.kill()
+def condition_setup(task: str, episodes: Sequence[Episode]) -> EpisodeSetup:
+    """The stack's settings for a condition's memory decisions: every seed's vocabulary and object heights
+    (one perception for all of them), no robot."""
+    first = EpisodeSetup.of_recording(episodes[0].meta)
+    vocabulary = sorted({v for e in episodes for v in e.meta.vocabulary})
+    heights: dict[str, float] = {}
+    for e in episodes:
+        heights.update(object_heights(e))
+    covers = sorted({c for e in episodes for c in EpisodeSetup.of_recording(e.meta).covers})
+    return EpisodeSetup(task, first.seed, first.goal, vocabulary, heights, covers, first.places)
 
 
-def run_episode(services: Services, episode: Episode, timeout: float = 180.0) -> dict[str, Any]:
+def run_episode(services: ServicesRunner, episode: Episode, timeout: float = 180.0) -> dict[str, Any]:
     """Publish the episode's frames, wait for the memory to fold the last one, query the planner once."""
     meta = episode.meta
     last = episode.num_frames - 1
-    services.reset(memory_config(meta))
+    assert services.stack is not None
+    services.stack.reset_memory(memory_config(meta))
     mirror = Memory(memory_config(meta))  # folds the same detections the memory service receives
     done = threading.Event()
     latest: dict[str, MemorySnapshot] = {}
@@ -120,10 +81,11 @@ def run_episode(services: Services, episode: Episode, timeout: float = 180.0) ->
     def on_detections(sample: Any) -> None:
         mirror.update(DetectionFrame.model_validate_json(sample.payload.to_bytes()))
 
+    keys = services.stack.transport_config().keys()
     s = services.session
-    sub_snap = s.declare_subscriber(services.keys.snapshot, on_snapshot)
-    sub_det = s.declare_subscriber(services.keys.detections, on_detections)
-    player = FramePlayer(s, services.keys, episode)
+    sub_snap = s.declare_subscriber(keys.snapshot, on_snapshot)
+    sub_det = s.declare_subscriber(keys.detections, on_detections)
+    player = FramePlayer(s, keys, episode)
     try:
         t0 = time.perf_counter()
         player.play(rate_hz=0.0)
@@ -134,7 +96,7 @@ def run_episode(services: Services, episode: Episode, timeout: float = 180.0) ->
         snapshot = latest["snap"]
         request = {"goal": meta.goal, "snapshot": json.loads(snapshot.model_dump_json()),
                    "places": meta.places()}  # fmt: skip
-        replies = list(s.get(services.keys.plan, payload=json.dumps(request), timeout=60.0))
+        replies = list(s.get(keys.plan, payload=json.dumps(request), timeout=60.0))
     finally:
         player.close()
         sub_snap.undeclare()
@@ -159,7 +121,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "demo")
     ap.add_argument("--recordings", type=Path, help="recordings folder (default: the eval cache)")
     ap.add_argument(
-        "--e2e-seeds", type=int, default=1, help="execute the plans of this many seeds per condition"
+        "--e2e-seeds", type=int, default=1, help="run this many seeds per condition live through the services"
+    )
+    ap.add_argument(
+        "--memory-port", type=int, default=8765, help="the memory's HTTP port, viewer at /viewer (0: any)"
     )
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
@@ -171,27 +136,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     record_many(tasks, seeds, recordings, jobs=max(1, min(args.jobs, os.cpu_count() or 1)), progress=True)
     cfg = EvalConfig(tasks=tasks, seeds=seeds, methods=["occ4m"], out=args.out, recordings=recordings)
     results: dict[str, dict[str, dict[int, dict[str, Any]]]] = {"occ4m": {}}
+    port = args.memory_port
+    if port and port_in_use("127.0.0.1", port):
+        port = transport.free_port()
+    services = ServicesRunner(lockstep=True, robot="demo", memory_port=port or transport.free_port())
+
+    def on_term(signum: int, _frame: object) -> None:
+        raise SystemExit(128 + signum)  # through the finally below: every service is stopped
+
+    signal.signal(signal.SIGTERM, on_term)
     bar = tqdm(total=len(tasks) * len(seeds), desc="demo", unit="ep", file=sys.stderr)
-    for task in tasks:
-        episodes = [load_episode(episode_dir(recordings, task, s)) for s in seeds]
-        vocabulary = sorted({v for e in episodes for v in e.meta.vocabulary})
-        heights: dict[str, float] = {}
-        for e in episodes:
-            heights.update(object_heights(e))
-        bar.set_postfix_str(f"{task}: occ4m up")
-        services = Services(f"demo-{task.lower()}", vocabulary, heights)
-        try:
-            for k, (seed, episode) in enumerate(zip(seeds, episodes, strict=True)):
+    try:
+        for task in tasks:
+            episodes = [load_episode(episode_dir(recordings, task, s)) for s in seeds]
+            bar.set_postfix_str(f"{task}: services")
+            stack = services.prepare(condition_setup(task, episodes), robot=False)
+            if task == tasks[0]:
+                tqdm.write(f"[demo] services up on {stack.router}; viewer: {stack.viewer}", file=sys.stderr)
+            decided: dict[int, dict[str, Any]] = {}
+            for seed, episode in zip(seeds, episodes, strict=True):
                 bar.set_postfix_str(f"{task}_{seed} over Zenoh")
-                got = run_episode(services, episode)
+                decided[seed] = run_episode(services, episode)
+            for k, (seed, episode) in enumerate(zip(seeds, episodes, strict=True)):
+                got = decided[seed]
                 output = got["output"]
                 score = memory_success(episode.meta, output.decision)
                 e2e = None
                 if k < args.e2e_seeds:
-                    bar.set_postfix_str(f"{task}_{seed} executing")
-                    base = perception_for(episode, PerceptionConfig())
-                    output.perception = Perception(base.config, vocabulary=vocabulary, object_heights=heights)
-                    e2e = run_e2e(episode, "occ4m", output)
+                    bar.set_postfix_str(f"{task}_{seed} live through the services")
+                    e2e = services.run(episode)
+                    mine = None if output.plan is None else output.plan.model_dump(mode="json")
+                    e2e["plan_matches"] = same_plan(e2e.get("plan"), mine)
                 record = {
                     "task": task, "seed": seed, "method": "occ4m", "key": cfg.method_key("occ4m"),
                     "memory": score.to_json(), "e2e": e2e, "decision": output.decision.to_json(),
@@ -203,14 +178,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                 path.write_text(json.dumps(record, indent=1))
                 results["occ4m"].setdefault(task, {})[seed] = record
                 bar.update(1)
-        finally:
-            services.close()
-    bar.close()
+    finally:
+        bar.close()
+        services.close()
     config = cfg.describe() | {
-        "transport": "Zenoh (occ4m up: router, memory, perception, planner as processes)",
+        "transport": "Zenoh: one stack of occ4m serve processes (router, memory, perception, planner, "
+        "executor, the live robot)",
         "detector": "offline colour-and-shape detector",
         "planner": "rules",
-        "executor": f"motion planning (mplib), first {args.e2e_seeds} seed(s) per condition",
+        "executor": f"the executor service driving the live robot (lockstep), first {args.e2e_seeds} "
+        "seed(s) per condition",
     }
     summary = build_results(results, config, "occ4m")
     js, md = write_reports(summary, tasks, args.out)

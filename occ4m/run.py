@@ -256,17 +256,22 @@ class Stack:
                 raise RunError(self.launcher.failure or f"{name} did not come up")
             self.started_s[name] = round(time.perf_counter() - t0, 3)
 
-    def start(self, setup: EpisodeSetup, before_robot: Any = None) -> None:
+    def start(self, setup: EpisodeSetup, before_robot: Any = None, robot: bool = True) -> None:
         """Every service for `setup`; `before_robot()` runs once all but the robot are alive (subscribe
-        there what must see the episode from its first frame)."""
+        there what must see the episode from its first frame). `robot=False`: no robot (frames come from
+        elsewhere, e.g. a recording played over the fabric)."""
         self._load(setup)
         self._start([n for n in STACK if n != "sim"])
         if before_robot is not None:
             before_robot()
-        self._start(["sim"])
+        if robot:
+            self._start(["sim"])
 
-    def episode(self, setup: EpisodeSetup, before_robot: Any = None) -> None:
-        """The next episode on the running stack (see the class)."""
+    def episode(self, setup: EpisodeSetup, before_robot: Any = None, robot: bool = True) -> None:
+        """The next episode on the running stack (see the class); the first one when none runs yet."""
+        if not self.launcher.running:
+            self.start(setup, before_robot, robot)
+            return
         for name in reversed([n for n in self.launcher.order if n in PER_EPISODE]):
             self.launcher.stop(name)
         self._load(setup)
@@ -274,7 +279,8 @@ class Stack:
         self._start([n for n in PER_EPISODE if n != "sim"])
         if before_robot is not None:
             before_robot()
-        self._start(["sim"])
+        if robot:
+            self._start(["sim"])
 
     def reset_memory(self, config: MemoryConfig) -> None:
         try:

@@ -1,6 +1,7 @@
-"""`python -m occ4m.demo` over Zenoh on one recorded episode: `occ4m up` launches memory, perception and
-planner as processes, the frames go out over the router, the plan comes back from the planner queryable and
-is executed by the motion-planning executor; the decision equals the in-process pipeline's."""
+"""`python -m occ4m.demo` over Zenoh on one recorded episode: one stack of `occ4m serve` processes (as
+`occ4m run` starts them), the recorded frames go out over the router, the plan comes back from the planner
+queryable, and the end-to-end episode runs live through the services (the robot, the executor service); the
+decision equals the in-process pipeline's."""
 
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ def test_demo_runs_the_loop_over_zenoh_and_executes(recordings: Path, tmp_path: 
     rec = json.loads(result_path(out, "occ4m", TASK, SEED).read_text())
     assert rec["transport"] == "zenoh"
     assert rec["e2e"] is not None and isinstance(rec["e2e"]["success"], bool)
+    assert rec["e2e"]["via"] == "services" and rec["e2e"]["commands"] > 0
     assert res["conditions"][TASK]["e2e_success"] == float(rec["e2e"]["success"])
     # the services' decision is the one the in-process pipeline takes on the same recording
     local = EvalConfig(tasks=[TASK], seeds=[SEED], methods=["occ4m"], out=tmp_path / "local",

@@ -33,46 +33,69 @@ log = logging.getLogger("occ4m.eval.services")
 
 
 class ServicesRunner:
-    """One stack for a whole evaluation: `run(episode)` executes one episode live through it."""
+    """One stack for a whole evaluation: `run(episode)` executes one episode live through it; `prepare`
+    sets the stack up for an episode without the robot (`make demo` plays recordings through it)."""
 
     def __init__(
-        self, lockstep: bool = True, timeout: float = DEFAULT_TIMEOUT_S, robot: str = "eval"
+        self,
+        lockstep: bool = True,
+        timeout: float = DEFAULT_TIMEOUT_S,
+        robot: str = "eval",
+        memory_port: int = 0,
+        extra_env: dict[str, str] | None = None,
     ) -> None:
         self.lockstep, self.timeout, self.robot = lockstep, timeout, robot
+        self.memory_port, self.extra_env = memory_port, extra_env
         self.stack: Stack | None = None
         self._session: Any = None
         self.stop = threading.Event()
 
-    def _observe(self, setup: EpisodeSetup, holder: dict[str, Observer]) -> None:
-        assert self.stack is not None
-        if self._session is None:
-            self._session = self.stack.transport_config().open()
-        holder["o"] = Observer(
-            self._session, self.stack.transport_config().keys(), task=setup.task, seed=setup.seed
-        )
+    @property
+    def session(self) -> Any:
+        """This runner's client session on the stack (opened with the stack)."""
+        return self._session
+
+    def prepare(self, setup: EpisodeSetup, robot: bool = False, before_robot: Any = None) -> Stack:
+        """The stack set up for `setup` (started on first use); with `robot`, the live robot too."""
+
+        def opened() -> None:
+            assert self.stack is not None
+            if self._session is None:
+                self._session = self.stack.transport_config().open()
+            if before_robot is not None:
+                before_robot()
+
+        if self.stack is None:
+            self.stack = Stack(
+                f"tcp/127.0.0.1:{transport.free_port()}",
+                robot=self.robot,
+                memory_port=self.memory_port,
+                lockstep=self.lockstep,
+                extra_env=self.extra_env,
+            )
+            log.info("services stack on %s (viewer %s)", self.stack.router, self.stack.viewer)
+        self.stack.episode(setup, before_robot=opened, robot=robot)
+        return self.stack
 
     def run(self, episode: Episode) -> dict[str, Any]:
         """The episode live through the stack: the result record's `e2e` entry."""
         wall0 = time.perf_counter()
         setup = EpisodeSetup.of_recording(episode.meta)
         holder: dict[str, Observer] = {}
+
+        def observe() -> None:
+            assert self.stack is not None
+            keys = self.stack.transport_config().keys()
+            holder["o"] = Observer(self._session, keys, task=setup.task, seed=setup.seed)
+
         try:
-            if self.stack is None:
-                self.stack = Stack(
-                    f"tcp/127.0.0.1:{transport.free_port()}",
-                    robot=self.robot,
-                    memory_port=0,
-                    lockstep=self.lockstep,
-                )
-                log.info("services stack on %s (viewer %s)", self.stack.router, self.stack.viewer)
-                self.stack.start(setup, before_robot=lambda: self._observe(setup, holder))
-            else:
-                self.stack.episode(setup, before_robot=lambda: self._observe(setup, holder))
+            self.prepare(setup, robot=True, before_robot=observe)
         except (RunError, ValueError, OSError) as exc:
             if "o" in holder:
                 holder["o"].close()
             self.close()  # a stack that failed is started afresh for the next episode
             return _failed(f"the services did not come up: {exc}", wall0)
+        assert self.stack is not None
         observer = holder["o"]
         started = dict(self.stack.started_s)
         try:
