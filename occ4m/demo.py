@@ -111,6 +111,7 @@ def run_episode(services: ServicesRunner, episode: Episode, timeout: float = 180
     else:
         plan = Plan.model_validate_json(replies[0].ok.payload.to_bytes())
         decision = decision_from_plan(plan, snapshot)
+        services.stack.show_plan(plan.model_dump(mode="json", exclude_none=True))
     return {"output": MethodOutput(decision, plan, snapshot, mirror, None), "loop_s": loop_s}
 
 

@@ -37,7 +37,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from statistics import median
@@ -294,6 +294,23 @@ class Stack:
         except httpx.HTTPError as exc:
             raise RunError(f"memory: POST /reset failed: {exc}") from None
 
+    def show_plan(self, plan: Mapping[str, Any] | None) -> None:
+        """Show `plan` in the memory's viewer (POST /viewer/plan), on a thread of its own: the executor's
+        cues carry no plan, so the viewer learns it from here. Failures are logged, never raised."""
+
+        def post() -> None:
+            try:
+                httpx.post(
+                    f"http://127.0.0.1:{self.memory_port}/viewer/plan",
+                    content=json.dumps(plan),
+                    headers={"Content-Type": "application/json"},
+                    timeout=10,
+                ).raise_for_status()
+            except httpx.HTTPError as exc:
+                log.warning("the viewer did not take the plan: %s", exc)
+
+        threading.Thread(target=post, name="occ4m-run-viewer-plan", daemon=True).start()
+
     def exited(self) -> str | None:
         """The name and status of a service that exited on its own, if any."""
         proc = self.launcher.exited()
@@ -368,6 +385,9 @@ class Observer:
         self.phase_t: dict[str, float] = {}  # the robot's clock there
         self.first_command_at: float | None = None
         self.plan_at: float | None = None
+        #: called (on a Zenoh thread) with the Plan JSON when the executor reports a new plan
+        self.on_plan: list[Callable[[dict[str, Any]], None]] = []
+        self._plan_id: str | None = None
         self.seen = threading.Event()  # an EpisodeStatus of this episode arrived
         self.done = threading.Event()
         self.started = time.monotonic()
@@ -436,6 +456,12 @@ class Observer:
                 self.plan_at = time.monotonic()
             self.executor = status
             self.executor_raw = json.loads(raw)
+            new_plan = status.plan is not None and status.plan_id != self._plan_id
+            if new_plan:
+                self._plan_id = status.plan_id
+        if new_plan and self.executor_raw is not None:
+            for hook in list(self.on_plan):
+                hook(self.executor_raw["plan"])
 
     def _on_episode(self, sample: zenoh.Sample) -> None:
         raw = sample.payload.to_bytes()
@@ -755,6 +781,7 @@ def main(argv: Sequence[str]) -> int:
                 holder["o"] = Observer(
                     session, stack.transport_config().keys(), task=args.task, seed=args.seed
                 )
+                holder["o"].on_plan.append(stack.show_plan)  # the viewer shows the plan being executed
 
             log.info("starting the stack on %s (viewer %s)", stack.router, stack.viewer)
             stack.start(setup, before_robot=subscribe)

@@ -230,3 +230,23 @@ def test_a_target_slid_after_planning_is_still_picked_and_the_cue_follows_it() -
     assert before and len(after) > len(before)
     moved = np.linalg.norm(np.subtract(after[-1]["world_point"], before[-1]["world_point"])[:2])
     assert moved > 0.10, (before[-1], after[-1])
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_eval_e2e_via_services_writes_the_usual_results(recordings: Path, tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    proc = subprocess.run(
+        [sys.executable, "-m", "occ4m", "eval", "--tasks", "T1", "--seeds", "0", "--e2e", "--via", "services",
+         "--recordings", str(recordings), "--out", str(out), "--no-figures", "--no-progress"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    results = json.loads((out / "results.json").read_text())
+    assert results["conditions"]["T1"]["e2e_success"] == 1.0
+    assert results["config"]["e2e_via"] == "services"
+    record = json.loads((out / "episodes" / "occ4m" / "T1_0.json").read_text())
+    e2e = record["e2e"]
+    assert e2e["via"] == "services" and e2e["lockstep"] and e2e["commands"] > 0
+    assert e2e["plan_matches"] is True  # lockstep: the live history plans what the recording did
+    assert (out / "results.md").exists()

@@ -87,6 +87,7 @@ class ServicesRunner:
             assert self.stack is not None
             keys = self.stack.transport_config().keys()
             holder["o"] = Observer(self._session, keys, task=setup.task, seed=setup.seed)
+            holder["o"].on_plan.append(self.stack.show_plan)  # the viewer shows the plan being executed
 
         try:
             self.prepare(setup, robot=True, before_robot=observe)
