@@ -12,7 +12,7 @@
 # OCC4M_SIM_LIVE=1 runs the task live as the robot (`occ4m serve sim --live`), OCC4M_SIM_LOCKSTEP=1 one
 # control step per command, OCC4M_SIM_ALLOW_PERTURB=1 declares sim/perturb; OCC4M_MEMORY_CONFIG a
 # MemoryConfig JSON file, OCC4M_PLANNER_PLACES a places JSON file, OCC4M_PERCEPTION_DELAY_MS a fixed
-# detector delay (a slower perception host).
+# detector delay (a slower perception host), OCC4M_PERCEPTION_FRAMES=latest skips the frames it missed.
 version: "3.8"
 
 x-fabric: &fabric
@@ -85,6 +85,7 @@ services:
         <<: *local-fabric
       options:
         --delay-ms: ${OCC4M_PERCEPTION_DELAY_MS:-}
+        --frames: ${OCC4M_PERCEPTION_FRAMES:-}
 
   planner:
     build:

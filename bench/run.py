@@ -1,4 +1,8 @@
-"""`make bench`: run every benchmark script in this folder, one after another, and print its table."""
+"""`make bench`: run every benchmark script in this folder, one after another, and print its table.
+
+`ARGS` gives a script the arguments `make bench` runs it with where its own defaults take too long here
+(loop.py: two conditions of the services-vs-in-process comparison; `python bench/loop.py --tasks all
+--seeds 0-9` is the issue's full 8 x 10)."""
 
 from __future__ import annotations
 
@@ -7,6 +11,9 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+ARGS: dict[str, list[str]] = {
+    "loop": ["--tasks", "T1,T4", "--seeds", "0-1", "--loop-seeds", "0-2"],
+}
 
 
 def main() -> int:
@@ -16,7 +23,7 @@ def main() -> int:
         if script.name == "run.py" or (only and script.stem not in only):
             continue
         print(f"\n## {script.stem}\n", flush=True)
-        status |= subprocess.call([sys.executable, str(script)])
+        status |= subprocess.call([sys.executable, str(script), *ARGS.get(script.stem, [])])
     return status
 
 

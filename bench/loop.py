@@ -1,0 +1,332 @@
+"""The loop across the fabric (issue 14): end-to-end success through the services vs in-process, and the
+distributed cue loop's rate and perturbation-to-cue latency, with and without a slower perception host.
+
+A. **Success, services vs in-process** (lockstep): `occ4m.eval.harness.evaluate` with `--e2e` twice on the
+   same recordings, once in-process (the executor core on a local env from the recorded end state) and once
+   `--via services` (`occ4m.eval.services`: the live robot, perception, memory, planner and the executor
+   service as processes, episodes in turn on one stack). Per condition: both success rates, the episodes
+   where they disagree, whether the services planned what the in-process decision did, wall s per episode.
+   Results are cached under `--out` (a rerun with more seeds only runs the new ones).
+
+B. **The cue loop, free-running** (`occ4m.run.Stack`, the offline detector remote in its own process,
+   perception `--frames latest`): per seed of `--loop-task`, once the executor runs the pick step and its
+   first cue arrived, `sim/perturb` moves the pick target by `--jump-cm` (inside the tracker's 12 cm gate, so
+   the track follows it); measured on this process's clock:
+   - cue update rate while acting (cues per second, and the median gap between cues);
+   - perturbation-to-cue latency: from the `sim/perturb` call to the first cue within 3 cm of the new place,
+     split into frame (until the first camera frame whose detections see the object at its new place
+     arrives: waiting for the next frame, render, transfer), perceive (that frame's detections arrive),
+     memory (its snapshot, with the track at the new place, arrives) and bind + chunk wait (the cue);
+   - whether the pick then succeeded. The render time alone is measured in-process on the same episode.
+   The same with a fixed `--delays` detector delay (88 ms: the paper's SAM 3 on a warm server).
+
+    python bench/loop.py [--tasks all] [--seeds 0-1] [--loop-task T1] [--loop-seeds 0-2] [--delays 0,88]
+                         [--skip-success] [--skip-loop] [--out out/bench/loop]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from occ4m import transport
+from occ4m.eval.harness import EvalConfig, default_recordings, evaluate
+from occ4m.run import EpisodeSetup, Observer, RunError, Stack, watch_episode
+from occ4m.sim.record import parse_seeds, parse_tasks, record_many
+
+ROOT = Path(__file__).resolve().parent.parent
+NEAR_M = 0.03  # "at the new place"
+
+
+def med(values: list[float]) -> float | None:
+    return round(statistics.median(values), 3) if values else None
+
+
+# -- A: success ------------------------------------------------------------------------------------------
+
+
+def success(tasks: list[str], seeds: list[int], out: Path, recordings: Path) -> dict[str, Any]:
+    record_many(tasks, seeds, recordings, jobs=1, progress=False)
+    runs: dict[str, Any] = {}
+    walls: dict[str, float] = {}
+    for via in ("in-process", "services"):
+        cfg = EvalConfig(tasks=tasks, seeds=seeds, methods=["occ4m"], out=out / via, recordings=recordings,
+                         e2e=True, via=via, progress=False)  # fmt: skip
+        t0 = time.perf_counter()
+        try:
+            runs[via] = evaluate(cfg).get("occ4m", {})
+        finally:
+            if via == "services":
+                from occ4m.eval import services
+
+                services.close()
+        walls[via] = time.perf_counter() - t0
+    rows = {}
+    for task in tasks:
+        local, remote = runs["in-process"].get(task, {}), runs["services"].get(task, {})
+        both = [s for s in seeds if s in local and s in remote and local[s]["e2e"] and remote[s]["e2e"]]
+        ok_l = [bool(local[s]["e2e"]["success"]) for s in both]
+        ok_r = [bool(remote[s]["e2e"]["success"]) for s in both]
+        rows[task] = {
+            "episodes": len(both),
+            "in_process": round(100 * sum(ok_l) / len(both), 1) if both else None,
+            "services": round(100 * sum(ok_r) / len(both), 1) if both else None,
+            "disagree": [s for s, a, b in zip(both, ok_l, ok_r, strict=True) if a != b],
+            "plan_matches": sum(bool(remote[s]["e2e"].get("plan_matches")) for s in both),
+            "wall_in_process_s": med([local[s]["e2e"]["wall_s"] for s in both]),
+            "wall_services_s": med([remote[s]["e2e"]["wall_s"] for s in both]),
+            "errors": {s: remote[s]["e2e"]["error"] for s in both if remote[s]["e2e"].get("error")},
+        }
+    return {"conditions": rows, "seeds": seeds, "run_s": {k: round(v, 1) for k, v in walls.items()}}
+
+
+# -- B: the cue loop ---------------------------------------------------------------------------------------
+
+
+class Timeline:
+    """Arrival times (this process's monotonic clock) of frames, detections and snapshots, by frame."""
+
+    def __init__(self, session: zenoh.Session, keys: transport.Keys, label: str) -> None:
+        self.label = label
+        self.lock = threading.Lock()
+        self.frames: dict[int, float] = {}
+        self.detections: list[tuple[float, int, list[list[float]]]] = []
+        self.snapshots: list[tuple[float, int | None, dict[str, list[float]]]] = []
+        self.subs = [
+            session.declare_subscriber(keys.camera_frame("shoulder"), self._frame),
+            session.declare_subscriber(keys.detections, self._detections),
+            session.declare_subscriber(keys.snapshot, self._snapshot),
+        ]
+
+    def _frame(self, sample: zenoh.Sample) -> None:
+        now = time.monotonic()
+        header = transport.decode_header(sample.attachment.to_bytes() if sample.attachment else None)
+        with self.lock:
+            self.frames.setdefault(header.frame, now)
+
+    def _detections(self, sample: zenoh.Sample) -> None:
+        now = time.monotonic()
+        d = json.loads(sample.payload.to_bytes())
+        points = [x["position"] for x in d["detections"] if x["label"] == self.label]
+        with self.lock:
+            self.detections.append((now, int(d["frame"]), points))
+
+    def _snapshot(self, sample: zenoh.Sample) -> None:
+        now = time.monotonic()
+        s = json.loads(sample.payload.to_bytes())
+        tracks = {o["id"]: o["position"] for o in s["objects"]}
+        with self.lock:
+            self.snapshots.append((now, s.get("frame"), tracks))
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.undeclare()
+
+
+def near(point: Any, target: list[float]) -> bool:
+    return point is not None and float(np.linalg.norm(np.subtract(point[:2], target[:2]))) <= NEAR_M
+
+
+def perturbed_episode(
+    stack: Stack, session: zenoh.Session, setup: EpisodeSetup, jump_m: float, timeout: float = 300.0
+) -> dict[str, Any]:
+    keys = stack.transport_config().keys()
+    pick = setup.meta["ground_truth"]["transfers"][0]["pick"]
+    holder: dict[str, Any] = {}
+
+    def subscribe() -> None:
+        holder["o"] = Observer(session, keys, task=setup.task, seed=setup.seed)
+        holder["t"] = Timeline(session, keys, pick["label"])
+
+    stack.episode(setup, before_robot=subscribe)
+    obs: Observer = holder["o"]
+    line: Timeline = holder["t"]
+    obs.started = time.monotonic()
+    try:
+        ok = obs.wait_for(lambda o: any(c.step == 0 for c in o.cue_list()), timeout, stack.stop_event)
+        if not ok:
+            return {"error": "no cue of the pick step", **watch_episode(obs, 1, stack.stop_event, stack)}
+        cue0 = next(c for c in obs.cue_list() if c.step == 0)
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        reply = obs.perturb({"object": pick["object"], "delta": [0.0, jump_m, 0.0]})
+        t_reply = time.monotonic()
+        if not reply.get("ok"):
+            return {"error": f"perturb refused: {reply}"}
+        new = reply["position"]
+        obs.wait_for(lambda o: any(c.arrived > t0 and near(c.world_point, new) for c in o.cue_list()), 20)
+        result = watch_episode(obs, timeout, stack.stop_event, stack)
+        cues = obs.cue_list()
+        with line.lock:
+            dets = list(line.detections)
+            snaps = list(line.snapshots)
+            frames = dict(line.frames)
+    finally:
+        obs.close()
+        line.close()
+    acting = [c.arrived for c in cues]
+    gaps = np.diff(acting) if len(acting) > 1 else np.array([])
+    out: dict[str, Any] = {
+        "seed": setup.seed,
+        "success": result["success"],
+        "pick_ok": bool(result["steps"] and result["steps"][0].get("ok")),
+        "holds": result["holds"],
+        "cue_updates": len(cues),
+        "cue_rate_hz": round((len(acting) - 1) / (acting[-1] - acting[0]), 2) if len(acting) > 1 else None,
+        "cue_gap_median_ms": round(float(np.median(gaps)) * 1000, 1) if gaps.size else None,
+        "reply_ms": round((t_reply - t0) * 1000, 1),
+        "first_cue": cue0.world_point,
+        "moved_to": new,
+    }
+    first_cue = next((c for c in cues if c.arrived > t0 and near(c.world_point, new)), None)
+    det = next(((a, f) for a, f, pts in dets if a > t0 and any(near(p, new) for p in pts)), None)
+    if first_cue is not None:
+        out["latency_ms"] = round((first_cue.arrived - t0) * 1000, 1)
+    if det is not None and first_cue is not None:
+        t_det, f = det
+        t_frame = frames.get(f, t_det)
+        track = next(
+            (
+                (a, tid)
+                for a, sf, tracks in snaps
+                if a >= t_det and sf is not None and sf >= f
+                for tid, pos in tracks.items()
+                if near(pos, new)
+            ),
+            None,
+        )
+        t_snap = track[0] if track is not None else t_det
+        out["breakdown_ms"] = {
+            "frame": round((t_frame - t0) * 1000, 1),
+            "perceive": round((t_det - t_frame) * 1000, 1),
+            "memory": round((t_snap - t_det) * 1000, 1),
+            "bind_and_chunk_wait": round((first_cue.arrived - t_snap) * 1000, 1),
+        }
+    return out
+
+
+def render_ms(task: str, seed: int, n: int = 20) -> float:
+    from occ4m.sim.live import LiveEpisode  # ManiSkill: this part only
+
+    sim = LiveEpisode(task, seed)
+    try:
+        sim.show(0)
+        sim.capture()  # the first render compiles the pipelines
+        times = []
+        for i in range(n):
+            sim.show(i % sim.num_frames)
+            t0 = time.perf_counter()
+            sim.capture()
+            times.append(time.perf_counter() - t0)
+    finally:
+        sim.close()
+    return round(statistics.median(times) * 1000, 1)
+
+
+def cue_loop(task: str, seeds: list[int], delays: list[float], jump_m: float) -> dict[str, Any]:
+    setups = [EpisodeSetup.of_task(task, s) for s in seeds]
+    out: dict[str, Any] = {
+        "task": task,
+        "seeds": seeds,
+        "jump_m": jump_m,
+        "render_ms": render_ms(task, seeds[0]),
+    }
+    for delay in delays:
+        extra = {"OCC4M_PERCEPTION_FRAMES": "latest", "OCC4M_PERCEPTION_DELAY_MS": f"{delay:g}"}
+        stack = Stack(f"tcp/127.0.0.1:{transport.free_port()}", robot="bench-loop", memory_port=0,
+                      lockstep=False, allow_perturb=True, extra_env=extra)  # fmt: skip
+        episodes = []
+        session = None
+        try:
+            for setup in setups:
+                try:
+                    if session is None:
+                        stack.start(setup, robot=False)
+                        session = stack.transport_config().open()
+                    episodes.append(perturbed_episode(stack, session, setup, jump_m))
+                except RunError as exc:
+                    episodes.append({"seed": setup.seed, "error": str(exc)})
+                print(f"  delay {delay:g} ms, seed {setup.seed}: {episodes[-1]}", file=sys.stderr, flush=True)
+        finally:
+            if session is not None:
+                session.close()
+            stack.close()
+        good = [e for e in episodes if "latency_ms" in e]
+        parts = ("frame", "perceive", "memory", "bind_and_chunk_wait")
+        out[f"delay_{delay:g}ms"] = {
+            "episodes": episodes,
+            "cue_rate_hz": med([e["cue_rate_hz"] for e in episodes if e.get("cue_rate_hz")]),
+            "cue_gap_median_ms": med(
+                [e["cue_gap_median_ms"] for e in episodes if e.get("cue_gap_median_ms")]
+            ),
+            "latency_ms": med([e["latency_ms"] for e in good]),
+            "breakdown_ms": {
+                p: med([e["breakdown_ms"][p] for e in good if "breakdown_ms" in e]) for p in parts
+            },
+            "pick_ok": sum(bool(e.get("pick_ok")) for e in episodes),
+            "success": sum(bool(e.get("success")) for e in episodes),
+            "holds": sum(int(e.get("holds") or 0) for e in episodes),
+        }
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--tasks", default="all")
+    ap.add_argument("--seeds", default="0-1")
+    ap.add_argument("--loop-task", default="T1")
+    ap.add_argument("--loop-seeds", default="0-2")
+    ap.add_argument("--delays", default="0,88", help="detector delays, ms")
+    ap.add_argument("--jump-cm", type=float, default=8.0)
+    ap.add_argument("--recordings", type=Path)
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench" / "loop")
+    ap.add_argument("--skip-success", action="store_true")
+    ap.add_argument("--skip-loop", action="store_true")
+    args = ap.parse_args()
+    transport.configure_logging()
+    report: dict[str, Any] = {}
+    if not args.skip_loop:
+        delays = [float(d) for d in args.delays.split(",") if d.strip()]
+        report["cue_loop"] = loop = cue_loop(
+            args.loop_task, parse_seeds(args.loop_seeds), delays, args.jump_cm / 100
+        )
+        print(f"\ncue loop, free-running, {loop['task']} seeds {loop['seeds']}, jump {loop['jump_m']} m; "
+              f"render {loop['render_ms']} ms/frame (in-process)")  # fmt: skip
+        print("| detector delay | cue rate (Hz) | cue gap (ms) | perturb→cue (ms) | frame | perceive | memory "
+              "| bind+chunk | pick ok | success | holds |")  # fmt: skip
+        print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        for delay in delays:
+            r = loop[f"delay_{delay:g}ms"]
+            b = r["breakdown_ms"]
+            n = len(r["episodes"])
+            print(f"| {delay:g} ms | {r['cue_rate_hz']} | {r['cue_gap_median_ms']} | {r['latency_ms']} | "
+                  f"{b['frame']} | {b['perceive']} | {b['memory']} | {b['bind_and_chunk_wait']} | "
+                  f"{r['pick_ok']}/{n} | {r['success']}/{n} | {r['holds']} |")  # fmt: skip
+    if not args.skip_success:
+        tasks, seeds = parse_tasks(args.tasks), parse_seeds(args.seeds)
+        report["success"] = got = success(tasks, seeds, args.out, args.recordings or default_recordings())
+        print(f"\nend-to-end success, lockstep, seeds {seeds} (in-process vs through the services)")
+        print("| condition | episodes | in-process % | services % | disagree (seeds) | same plan | "
+              "wall s/ep in-process | wall s/ep services |")  # fmt: skip
+        print("|---|---:|---:|---:|---|---:|---:|---:|")
+        for task, r in got["conditions"].items():
+            print(f"| {task} | {r['episodes']} | {r['in_process']} | {r['services']} | {r['disagree'] or '-'} | "
+                  f"{r['plan_matches']}/{r['episodes']} | {r['wall_in_process_s']} | {r['wall_services_s']} |")  # fmt: skip
+        print(f"run time: {got['run_s']}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "loop.json").write_text(json.dumps(report, indent=1))
+    print(f"\nwritten: {args.out / 'loop.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
