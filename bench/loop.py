@@ -180,6 +180,7 @@ def perturbed_episode(
         "success": result["success"],
         "pick_ok": bool(result["steps"] and result["steps"][0].get("ok")),
         "holds": result["holds"],
+        "hold_reasons": result["hold_reasons"],
         "cue_updates": len(cues),
         "cue_rate_hz": round((len(acting) - 1) / (acting[-1] - acting[0]), 2) if len(acting) > 1 else None,
         "cue_gap_median_ms": round(float(np.median(gaps)) * 1000, 1) if gaps.size else None,
