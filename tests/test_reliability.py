@@ -279,7 +279,7 @@ def start_loop(fabric: Fabric, tmp_path: Path, journal: Path) -> None:
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"steps": [{"skill": "pick", "target": {"track_id": "obj-0"}}]}))
     fabric.spawn_memory("--journal", str(journal))
-    fabric.spawn("executor", "--plan", str(plan), "--camera", TINY.name)
+    fabric.spawn("executor", "--cue-only", "--plan", str(plan), "--camera", TINY.name)
     fabric.wait_alive("memory", "executor")
 
 
@@ -359,7 +359,7 @@ def test_soak_10000_frames_at_200_hz_bounded_memory_and_no_cue_lost(fabric, tmp_
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"steps": [{"skill": "pick", "target": {"track_id": "obj-0"}}]}))
     memory, http = fabric.spawn_memory()
-    executor = fabric.spawn("executor", "--plan", str(plan), "--camera", TINY.name)
+    executor = fabric.spawn("executor", "--cue-only", "--plan", str(plan), "--camera", TINY.name)
     fabric.wait_alive("memory", "executor")
     snapshots, cues = Snapshots(fabric), Cues(fabric)
     detections = transport.reliable_publisher(fabric.session, fabric.keys.detections)
