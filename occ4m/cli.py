@@ -33,7 +33,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str, str, str]] = {
         "run perception over recorded episodes",
         "occ4m-perception",
     ),
-    ("eval",): ("occ4m.eval.cli", "main", "replay recordings to a method and score it", "occ4m-sim"),
+    ("eval",): ("occ4m.eval.cli", "main", "replay recordings to a method and score it", "occ4m-eval"),
     ("up",): ("occ4m.launch", "main", "launch the services locally from compose.yaml", "occ4m"),
     ("run",): ("occ4m.run", "main", "one live episode through the whole stack of services", "occ4m"),
     ("router",): (
