@@ -10,8 +10,12 @@ gate_m: Input should be greater than 0
 
 from __future__ import annotations
 
+import logging
+import math
+import time
+from collections import Counter
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
@@ -38,3 +42,22 @@ def load_config(model: type[M], path: Path | None, what: str) -> M:
         raise ValueError(f"cannot read {what} {path}: {exc.strerror}") from None
     except ValidationError as exc:
         raise ValueError(f"invalid {what} {path}: {explain(exc, whole='(config)')}") from None
+
+
+class RateLimitedLog:
+    """At most one warning per kind of rejection and `every_s`, saying how many were left out meanwhile: a
+    flood of bad inputs is counted in full but logged sparsely."""
+
+    def __init__(self, logger: logging.Logger, every_s: float = 1.0) -> None:
+        self.logger, self.every_s = logger, every_s
+        self._last: dict[str, float] = {}
+        self._skipped: Counter[str] = Counter()
+
+    def warning(self, kind: str, msg: str, *args: Any) -> None:
+        now = time.monotonic()
+        if now - self._last.get(kind, -math.inf) < self.every_s:
+            self._skipped[kind] += 1
+            return
+        self._last[kind] = now
+        skipped = self._skipped.pop(kind, 0)
+        self.logger.warning(msg + (f" ({skipped} more since)" if skipped else ""), *args)

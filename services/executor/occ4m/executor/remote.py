@@ -47,7 +47,7 @@ from occ4m.executor.motion import N_ARM, FloatArray
 from occ4m.executor.protocols import Box
 from occ4m.executor.robot import RobotError
 from occ4m.schemas import CameraFrame, CameraInfo, EpisodeStatus, MemorySnapshot, RobotCommand, RobotState
-from occ4m.validation import explain
+from occ4m.validation import RateLimitedLog, explain
 
 log = logging.getLogger("occ4m.executor.remote")
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -57,24 +57,6 @@ STATE_TIMEOUT_S = 0.25
 SNAPSHOT_TIMEOUT_S = 0.5
 HOLD_TIMEOUT_S = 30.0
 WATCHED = ("perception", "memory")
-
-
-class RateLimitedLog:
-    """At most one warning per kind and `every_s`, saying how many were left out meanwhile."""
-
-    def __init__(self, logger: logging.Logger, every_s: float = 1.0) -> None:
-        self.logger, self.every_s = logger, every_s
-        self._last: dict[str, float] = {}
-        self._skipped: Counter[str] = Counter()
-
-    def warning(self, kind: str, msg: str, *args: Any) -> None:
-        now = time.monotonic()
-        if now - self._last.get(kind, -math.inf) < self.every_s:
-            self._skipped[kind] += 1
-            return
-        self._last[kind] = now
-        skipped = self._skipped.pop(kind, 0)
-        self.logger.warning(msg + (f" ({skipped} more since)" if skipped else ""), *args)
 
 
 @dataclass(frozen=True)

@@ -69,7 +69,7 @@ from occ4m.schemas import (
     RobotState,
 )
 from occ4m.sim.layout import DT
-from occ4m.validation import explain
+from occ4m.validation import RateLimitedLog, explain
 
 log = logging.getLogger("occ4m.sim.live")
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -218,25 +218,6 @@ class CommandGate:
         self.last_seq = cmd.seq
         self.accepted += 1
         return cmd
-
-
-class RateLimitedLog:
-    """At most one log line per key and `every_s`, saying how many were left out meanwhile."""
-
-    def __init__(self, logger: logging.Logger, every_s: float = 1.0) -> None:
-        self.logger, self.every_s = logger, every_s
-        self._last: dict[str, float] = {}
-        self._skipped: Counter[str] = Counter()
-
-    def warning(self, key: str, msg: str, *args: Any) -> None:
-        now = time.monotonic()
-        if now - self._last.get(key, -math.inf) < self.every_s:
-            self._skipped[key] += 1
-            return
-        self._last[key] = now
-        skipped = self._skipped.pop(key, 0)
-        suffix = f" ({skipped} more since the last report)" if skipped else ""
-        self.logger.warning(msg + suffix, *args)
 
 
 # -- the env side ------------------------------------------------------------------------------------------
