@@ -1,6 +1,7 @@
-"""The multi-host security sample (deploy/zenoh/) run on loopback: a router process with TLS, user/password
-authentication and per-service access control, a memory service process joined through it, and test
-clients acting as perception and as a read-only observer. Certificates are made by openssl here."""
+"""The multi-host security sample (deploy/zenoh/) run on loopback: a router process with mutual TLS and
+access control by certificate common name, a memory service process joined through it, and test clients
+holding the other services' certificates. The certificates (a CA, one per service, a rogue CA's) are made by
+openssl here."""
 
 from __future__ import annotations
 
@@ -23,7 +24,20 @@ from occ4m.schemas import MemorySnapshot
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
 ROBOT = "secure0"
-PASSWORDS = {user: f"pw-{user}-{i}x" for i, user in enumerate(["perception", "memory", "observer"])}
+IDENTITIES = ("perception", "memory", "planner", "executor", "robot", "observer", "operator")
+K = transport.Keys(ROBOT)
+#: every key the loop puts on, and who may put on it: docs/DESIGN.md's key table
+WRITERS = {
+    K.camera_frame("shoulder"): "robot",
+    K.detections: "perception",
+    K.snapshot: "memory",
+    K.events: "memory",
+    K.cue: "executor",
+    K.executor_status: "executor",
+    K.robot_command: "executor",
+    K.robot_state: "robot",
+    K.episode: "robot",
+}
 
 pytestmark = [
     pytest.mark.slow,
@@ -35,29 +49,45 @@ def openssl(*args: str, cwd: Path) -> None:
     subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True)
 
 
+def sign(folder: Path, name: str, cn: str, ca: str, ext: str) -> None:
+    """`name`.key and `name`.pem: a P-256 key and a certificate for `cn`, signed by `ca`.pem."""
+    openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout",
+            f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={cn}", cwd=folder)  # fmt: skip
+    (folder / f"{name}.cnf").write_text(ext)
+    openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key",
+            "-CAcreateserial", "-out", f"{name}.pem", "-days", "1", "-extfile", f"{name}.cnf", cwd=folder)  # fmt: skip
+
+
 def certificates(folder: Path) -> None:
-    """A throw-away CA and a router certificate for 127.0.0.1 / localhost, signed by it."""
-    openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem",
-            "-days", "1", "-subj", "/CN=occ4m-test-ca", cwd=folder)  # fmt: skip
-    openssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "router.key", "-out", "router.csr",
-            "-subj", "/CN=localhost", cwd=folder)  # fmt: skip
-    (folder / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
-    openssl("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
-            "-out", "router.pem", "-days", "1", "-extfile", "san.cnf", cwd=folder)  # fmt: skip
+    """A throw-away CA, the router's certificate for 127.0.0.1 / localhost, one client certificate per
+    identity, and an `executor` certificate signed by another CA (`rogue`)."""
+    for ca in ("ca", "rogue-ca"):
+        openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+                "-keyout", f"{ca}.key", "-out", f"{ca}.pem", "-days", "1", "-subj", f"/CN=occ4m-{ca}",
+                cwd=folder)  # fmt: skip
+    sign(folder, "router", "localhost", "ca", "subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    client = "extendedKeyUsage=clientAuth\n"
+    for identity in IDENTITIES:
+        sign(folder, identity, identity, "ca", client)
+    sign(folder, "rogue", "executor", "rogue-ca", client)
 
 
 @pytest.fixture
 def secure(tmp_path: Path):
     certificates(tmp_path)
-    (tmp_path / "users.txt").write_text("".join(f"{u}:{p}\n" for u, p in PASSWORDS.items()))
     port = transport.free_port()
     router_conf = (DEPLOY / "router.json5").read_text().replace("/etc/occ4m/zenoh/", f"{tmp_path}/")
     router_conf = router_conf.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}")
     (tmp_path / "router.json5").write_text(router_conf)
     service = (DEPLOY / "service.json5").read_text().replace("/etc/occ4m/zenoh/", f"{tmp_path}/")
-    for user, password in PASSWORDS.items():
-        text = service.replace('user: "memory"', f'user: "{user}"').replace("change-me", password)
-        (tmp_path / f"{user}.json5").write_text(text)
+    for name in (*IDENTITIES, "rogue"):
+        text = service.replace("service.key", f"{name}.key").replace("service.pem", f"{name}.pem")
+        (tmp_path / f"{name}.json5").write_text(text)
+    # no client certificate at all: the CA only
+    (tmp_path / "nocert.json5").write_text(
+        "\n".join(line for line in (tmp_path / "executor.json5").read_text().splitlines()
+                  if "connect_" not in line and "enable_mtls" not in line)
+    )  # fmt: skip
     procs = []
     logs = (tmp_path / "router.log").open("wb"), (tmp_path / "memory.log").open("wb")
     base = ["--no-multicast", "--robot", ROBOT]
@@ -70,24 +100,20 @@ def secure(tmp_path: Path):
          "--zenoh-config", str(tmp_path / "memory.json5"), "--mode", "client", "--connect", endpoint, *base],
         stdout=logs[1], stderr=subprocess.STDOUT))  # fmt: skip
 
-    def client(user: str, password: str | None = None, timeout_ms: int = 30_000) -> zenoh.Session:
-        path = tmp_path / f"{user}.json5"
-        if password is not None:
-            path = tmp_path / f"{user}-wrong.json5"
-            path.write_text((tmp_path / f"{user}.json5").read_text().replace(PASSWORDS[user], password))
+    def client(name: str, timeout_ms: int = 30_000) -> zenoh.Session:
         cfg = transport.TransportConfig(
-            mode="client", connect=(endpoint,), multicast=False, robot=ROBOT, config_file=str(path),
-            extra={"connect/timeout_ms": timeout_ms},
+            mode="client", connect=(endpoint,), multicast=False, robot=ROBOT,
+            config_file=str(tmp_path / f"{name}.json5"), extra={"connect/timeout_ms": timeout_ms},
         )  # fmt: skip
         return cfg.open()
 
-    def logs() -> str:
+    def logs_text() -> str:
         return "\n".join(
             f"--- {n}\n" + (tmp_path / n).read_text()[-3000:] for n in ("router.log", "memory.log")
         )
 
     try:
-        yield client, endpoint, logs
+        yield client, endpoint, logs_text
     finally:
         for proc in procs:
             proc.terminate()
@@ -95,9 +121,9 @@ def secure(tmp_path: Path):
             proc.wait(timeout=15)
 
 
-def test_services_join_over_tls_with_credentials_and_only_their_own_keys(secure):
+def test_services_join_over_mutual_tls_and_write_only_their_own_keys(secure):
     client, _, logs = secure
-    keys = transport.Keys(ROBOT)
+    keys = K
     observer, perception = client("observer"), client("perception")
     try:
         with transport.AliveWatcher(observer, keys) as watcher:
@@ -113,8 +139,6 @@ def test_services_join_over_tls_with_credentials_and_only_their_own_keys(secure)
         live = LiveClient(observer, robot=ROBOT)
         received = live.subscribe("snapshot", on_snapshot)
         frames = list(scene(np.random.default_rng(71), 20))
-        # the observer may read but not write: its detections never reach the memory
-        observer.put(keys.detections, frames[0].model_dump_json())
         # perception may publish detections but not forge the memory's snapshot
         forged = perception.declare_publisher(keys.snapshot)
         forged.put(json.dumps({"t": 99.0, "frame": 999, "objects": []}))
@@ -134,13 +158,72 @@ def test_services_join_over_tls_with_credentials_and_only_their_own_keys(secure)
         perception.close()
 
 
-def test_a_wrong_password_or_a_plain_tcp_client_is_refused(secure):
+def test_each_key_reaches_a_reader_only_from_its_writer(secure):
+    """Every writer puts on every key of the table, the keys it may not write first, then a last message
+    on one of its own; an operator subscribed to everything receives exactly the table's rows. A session's
+    puts reach the router, and from it a subscriber, in order: once the last has arrived, a refused one
+    that got through would have too."""
+    client, _, logs = secure
+    writers = sorted(set(WRITERS.values()))
+    operator = client("operator")
+    sessions = {w: client(w) for w in writers}
+    arrived: list[tuple[str, str]] = []
+    done = threading.Condition()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with done:
+            arrived.append((str(sample.key_expr), json.loads(sample.payload.to_bytes())["from"]))
+            done.notify_all()
+
+    sub = operator.declare_subscriber(f"occ4m/{ROBOT}/**", on_sample)
+    try:
+        with transport.AliveWatcher(operator, K) as watcher:  # every writer's declarations are through
+            assert watcher.wait(["router", "memory"], timeout=40), logs()
+        own = {w: [k for k, v in WRITERS.items() if v == w] for w in writers}
+        for writer, session in sessions.items():
+            pubs = {k: transport.reliable_publisher(session, k) for k in WRITERS}
+            for key in [k for k in WRITERS if WRITERS[k] != writer] + own[writer]:
+                pubs[key].put(json.dumps({"from": writer}))
+            pubs[own[writer][0]].put(json.dumps({"from": writer, "last": True}))
+        expected = sorted([(k, w) for k, w in WRITERS.items()] + [(own[w][0], w) for w in writers])
+        with done:
+            done.wait_for(lambda: len(arrived) >= len(expected), 30)
+        assert sorted(arrived) == expected, (
+            f"refused writes delivered: {sorted(set(arrived) - set(expected))}; "
+            f"allowed writes missing: {sorted(set(expected) - set(arrived))}"
+        )
+        assert (K.robot_command, "perception") not in arrived and (K.robot_command, "executor") in arrived
+    finally:
+        sub.undeclare()
+        for s in [operator, *sessions.values()]:
+            s.close()
+
+
+def test_only_the_executor_asks_the_planner(secure):
+    client, _, _ = secure
+    planner, executor, perception = client("planner"), client("executor"), client("perception")
+    try:
+        queryable = planner.declare_queryable(K.plan, lambda q: q.reply(K.plan, b'{"steps": []}'))
+        answers = [r.ok.payload.to_bytes() for r in executor.get(K.plan, timeout=10) if r.ok is not None]
+        assert answers == [b'{"steps": []}']
+        # perception's query is refused at the router: no reply, however long it waits
+        assert [r for r in perception.get(K.plan, timeout=2) if r.ok is not None] == []
+        queryable.undeclare()
+    finally:
+        for s in (planner, executor, perception):
+            s.close()
+
+
+@pytest.mark.parametrize("name", ["nocert", "rogue", "plain-tcp"])
+def test_a_client_without_a_certificate_of_the_ca_is_refused(secure, name):
     client, endpoint, _ = secure
+    if name == "plain-tcp":
+        plain = transport.TransportConfig(
+            mode="client", connect=(endpoint.replace("tls/", "tcp/"),), multicast=False,
+            extra={"connect/timeout_ms": 3000},
+        )  # fmt: skip
+        with pytest.raises(zenoh.ZError):
+            plain.open().close()
+        return
     with pytest.raises(zenoh.ZError):
-        client("perception", password="not-the-password", timeout_ms=3000).close()
-    plain = transport.TransportConfig(
-        mode="client", connect=(endpoint.replace("tls/", "tcp/"),), multicast=False,
-        extra={"connect/timeout_ms": 3000},
-    )  # fmt: skip
-    with pytest.raises(zenoh.ZError):
-        plain.open().close()
+        client(name, timeout_ms=3000).close()
