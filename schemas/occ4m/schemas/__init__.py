@@ -8,6 +8,7 @@ incoming messages ignore unknown fields, while configuration files forbid them (
 from occ4m.schemas.camera import CameraFrame, CameraInfo
 from occ4m.schemas.detections import Detection, DetectionFrame
 from occ4m.schemas.memory import (
+    CoverProbability,
     EventKind,
     MemoryConfig,
     MemoryEvent,
@@ -34,6 +35,7 @@ __all__ = [
     "SKILLS",
     "CameraFrame",
     "CameraInfo",
+    "CoverProbability",
     "Cue",
     "Detection",
     "DetectionFrame",

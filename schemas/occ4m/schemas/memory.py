@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, Field, model_validator
 
-from occ4m.schemas.types import CONFIG, MESSAGE, Label, Time, Vec3, Yaw
+from occ4m.schemas.types import CONFIG, MESSAGE, Finite, Label, Time, Vec3, Yaw
 
 TrackState = Literal["visible", "missing", "out_of_view"]
 EventKind = Literal["track_created", "motion_onset", "motion_end", "containment", "reappearance"]
@@ -104,6 +104,17 @@ class MemoryConfig(BaseModel):
         "its count of consistent detections (0: a miss restarts it)",
     )
 
+    process_noise_m2_per_s: float = Field(
+        2.5e-4,
+        ge=0,
+        allow_inf_nan=False,
+        description="uncertainty-aware: a track's planar position variance grows by this much per second "
+        "since its last detection, on each axis (a random walk: an unseen object on a table moves only when "
+        "something moves it); 2.5e-4 m^2/s, (5 cm)^2 per 10 s, puts an object unseen for a T4 shuffle's "
+        "length (about 10 s) within the 5 cm motion onset at one sigma, and one missed frame at 10 Hz adds a "
+        "quarter of the detector's own variance (1 cm)^2",
+    )
+
     @model_validator(mode="after")
     def _rest_below_onset(self) -> MemoryConfig:
         if self.rest_m >= self.motion_onset_m:
@@ -120,6 +131,29 @@ class MotionEvent(BaseModel):
     pre_motion_position: Vec3
     position: Vec3
     end: Time | None = Field(default=None, description="when the object came to rest again, if it has")
+
+
+#: A planar covariance [[xx, xy], [yx, yy]] in the position's units squared (m^2 in world coordinates).
+Covariance2 = Annotated[
+    list[Annotated[list[Finite], Field(min_length=2, max_length=2)]],
+    Field(min_length=2, max_length=2, description="planar covariance [[xx, xy], [yx, yy]], m^2"),
+]
+#: Largest disagreement accepted between the two off-diagonal terms, and below a zero eigenvalue, relative
+#: to the covariance's scale (the values arrive rounded).
+_COV_TOL = 1e-6
+#: Most candidate covers a contained object's record lists.
+MAX_COVER_CANDIDATES = 64
+#: How far the probabilities of a containment may sum from 1 (each arrives rounded to 6 decimals).
+_P_SUM_TOL = 1e-4
+
+
+class CoverProbability(BaseModel):
+    """One candidate cover of a contained object and the probability that the object is under it."""
+
+    model_config = MESSAGE
+
+    cover_id: str = Field(min_length=1, max_length=64)
+    p: float = Field(gt=0, le=1, allow_inf_nan=False)
 
 
 class ObjectRecord(BaseModel):
@@ -142,6 +176,19 @@ class ObjectRecord(BaseModel):
         exclude_if=lambda yaw: yaw is None,
         description="heading (world z, radians) of the last detection that measured one; omitted where none has",
     )
+    covariance: Covariance2 | None = Field(
+        default=None,
+        exclude_if=lambda cov: cov is None,
+        description="uncertainty-aware: planar covariance of where the object is now about its reported "
+        "place (inferred_position when contained, else position); omitted under the paper's rule",
+    )
+    containment: list[CoverProbability] | None = Field(
+        default=None,
+        exclude_if=lambda covers: covers is None,
+        max_length=MAX_COVER_CANDIDATES,
+        description="uncertainty-aware, contained objects: the candidate covers, most probable first, with "
+        "probabilities summing to 1; contained_in is the most probable; omitted otherwise",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> ObjectRecord:
@@ -149,7 +196,34 @@ class ObjectRecord(BaseModel):
             raise ValueError("last_seen must not precede first_seen")
         if (self.contained_in is None) != (self.inferred_position is None):
             raise ValueError("contained_in and inferred_position are set together or not at all")
+        if self.covariance is not None:
+            _check_covariance(self.covariance)
+        if self.containment is not None:
+            _check_containment(self.containment, self.contained_in)
         return self
+
+
+def _check_covariance(cov: list[list[float]]) -> None:
+    """A covariance is symmetric positive semi-definite (within rounding)."""
+    (xx, xy), (yx, yy) = cov
+    scale = max(abs(xx), abs(yy), abs(xy), abs(yx), 1e-300)
+    if abs(xy - yx) > _COV_TOL * scale:
+        raise ValueError(f"covariance must be symmetric: {xy} != {yx}")
+    if xx < 0 or yy < 0 or xx * yy - xy * yx < -_COV_TOL * scale * scale:
+        raise ValueError(f"covariance must be positive semi-definite: {cov}")
+
+
+def _check_containment(covers: list[CoverProbability], contained_in: str | None) -> None:
+    """Candidate covers: distinct, summing to 1, with contained_in among the most probable."""
+    if contained_in is None:
+        raise ValueError("containment needs contained_in")
+    p = {c.cover_id: c.p for c in covers}
+    if len(p) != len(covers):
+        raise ValueError("containment lists a cover twice")
+    if abs(sum(p.values()) - 1.0) > _P_SUM_TOL:
+        raise ValueError(f"containment probabilities must sum to 1, not {sum(p.values())}")
+    if p.get(contained_in, -1.0) < max(p.values()) - 1e-9:
+        raise ValueError(f"contained_in {contained_in!r} must be the most probable cover of containment")
 
 
 class MemorySnapshot(BaseModel):

@@ -1,14 +1,19 @@
 """The uncertainty-aware association against the paper's rule (`MemoryConfig.tracking`), on the two T4 cases
 that the paper's rule gets wrong (docs/memory.md): identical covers whose images merge while one swaps past
-another, and covers back-projected far off their place while they are lowered through the air."""
+another, and covers back-projected far off their place while they are lowered through the air; and the
+uncertainty per track that the rule reports (a position covariance, containment as a probability per
+cover)."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from occ4m.memory.tracker import Memory
-from occ4m.schemas import DetectionFrame, MemoryConfig, MemorySnapshot
+from occ4m.schemas import DetectionFrame, MemoryConfig, MemorySnapshot, ObjectRecord
 
 PAPER = MemoryConfig(tracking="paper")
 COVER = "grey cover"
@@ -273,3 +278,180 @@ def test_a_cover_unseen_while_it_turns_takes_its_far_detection_through_a_gate_gr
     assert places == {"obj-0": list(a), "obj-1": [0.082, 0.035]}
     places = {o.id: o.position[:2] for o in fold(frames, PAPER).objects}
     assert places == {"obj-0": [0.082, 0.035], "obj-1": list(a)}
+
+
+# -- the uncertainty per track: a position covariance, containment as a probability per cover -------------
+# A planar covariance that grows while an object is missing (`process_noise_m2_per_s`) and follows its
+# container, and containment as a probability per cover, carried along ambiguous cover assignments; absent
+# under the paper's rule. Schema checks of both fields.
+
+CFG = MemoryConfig()
+SIGMA2, Q = CFG.position_sigma_m**2, CFG.process_noise_m2_per_s
+
+
+def test_a_missing_objects_covariance_grows_with_the_time_unseen_and_shrinks_when_it_is_seen_again(stream):
+    memory = Memory()
+    seen = [("red cube", (0.0, 0.0, 0.02)), ("green cube", (0.2, 0.0, 0.02))]
+    for _ in range(3):
+        memory.step(stream.frame(*seen))
+    variances = []
+    for _ in range(5):  # the red cube unseen, in view
+        memory.step(stream.frame(seen[1]))
+        red = memory.snapshot().by_id()["obj-0"]
+        assert red.state == "missing" and red.covariance is not None
+        (xx, xy), (yx, yy) = red.covariance
+        assert xy == yx == 0.0 and xx == yy
+        variances.append(xx)
+    assert variances == pytest.approx([SIGMA2 + Q * 0.1 * k for k in range(1, 6)], rel=1e-6)
+    assert memory.snapshot().by_id()["obj-1"].covariance == [[SIGMA2, 0.0], [0.0, SIGMA2]]
+    memory.step(stream.frame(*seen))
+    assert memory.snapshot().by_id()["obj-0"].covariance == [[SIGMA2, 0.0], [0.0, SIGMA2]]
+
+
+def test_a_contained_objects_covariance_follows_its_cover(stream):
+    memory = Memory()
+    for _ in range(3):
+        memory.step(stream.frame(("red cube", (0.0, 0.0, 0.02))))
+    for _ in range(3):
+        memory.step(stream.frame((COVER, (0.0, 0.0, 0.02))))
+    for _ in range(4):  # the cover unseen too, for longer than the cube
+        memory.step(stream.frame())
+    by_id = memory.snapshot().by_id()
+    red, cover = by_id["obj-0"], by_id["obj-1"]
+    assert red.contained_in == "obj-1" and [c.cover_id for c in red.containment or []] == ["obj-1"]
+    assert cover.covariance == [[SIGMA2 + Q * 0.4, 0.0], [0.0, SIGMA2 + Q * 0.4]]
+    assert red.covariance == cover.covariance  # not the cube's own (unseen for 0.7 s)
+
+
+A, B, C = np.array([0.0, 0.0]), np.array([-0.14, -0.14]), np.array([0.16, -0.1])
+
+
+def shuffle(stream, unseen: set[int]) -> list[DetectionFrame]:
+    """Three cubes under three covers; the red cube's cover (at A) and the green one's (at B) swap by a
+    half-turn of 8 frames beside the third cover at rest, both covers unseen in the turn's frames `unseen`."""
+    rest = [A, B, C]
+    scenes = [
+        [(c, (p[0], p[1])) for c, p in zip(("red cube", "green cube", "blue cube"), rest, strict=True)]
+    ] * 3
+    scenes += [[(COVER, (p[0], p[1])) for p in rest]] * 3
+    for k, (a, b) in enumerate(half_turn(A, B, 8, -1.0)):
+        scenes.append(
+            [(COVER, (C[0], C[1]))] + ([] if k in unseen else [(COVER, (a[0], a[1])), (COVER, (b[0], b[1]))])
+        )
+    scenes += [[(COVER, (B[0], B[1])), (COVER, (A[0], A[1])), (COVER, (C[0], C[1]))]] * 3
+    return frames_of(stream, scenes)
+
+
+def red_cover(snapshot: MemorySnapshot) -> tuple[ObjectRecord, dict[str, float], dict[str, list[float]]]:
+    """The red cube's record, its probability per cover id, and where each cover is."""
+    (red,) = [o for o in snapshot.objects if o.label == "red cube"]
+    assert red.contained_in is not None and red.containment is not None
+    places = {o.id: o.position[:2] for o in snapshot.objects if o.label == COVER}
+    return red, {c.cover_id: c.p for c in red.containment}, places
+
+
+def at(places: dict[str, list[float]], where: np.ndarray) -> str:
+    (cover,) = [i for i, p in places.items() if np.hypot(*(np.array(p) - where)) < 0.01]
+    return cover
+
+
+def test_a_cleanly_seen_shuffle_leaves_the_cube_under_its_cover_with_p_1(stream):
+    red, p, places = red_cover(fold(shuffle(stream, set())))
+    assert red.contained_in == at(places, B)  # the cover that started at A ends at B
+    assert p[red.contained_in] > 0.99
+
+
+def test_a_shuffle_seen_with_misses_leaves_a_probability_on_both_swapped_covers(stream):
+    red, p, places = red_cover(fold(shuffle(stream, {2, 3, 4})))
+    right, other = at(places, B), at(places, A)
+    assert red.contained_in == right
+    assert 0.5 < p[right] < 0.9 and 0.1 < p[other] < 0.5  # "under obj-3 with p = 0.64, obj-4 p = 0.35"
+    assert p.get(at(places, C), 0.0) < 0.05  # the cover at rest is hardly a candidate
+    assert sum(p.values()) == pytest.approx(1.0, abs=1e-5)
+    # the covariance spans both candidates: its spread along the line between them is that of a mixture
+    cov = np.array(red.covariance)
+    assert cov[0, 0] > 0.1 * float(np.sum((A - B) ** 2) / 2)
+
+
+def test_a_shuffle_the_rule_loses_is_no_confident_wrong_answer(stream):
+    red, p, places = red_cover(fold(shuffle(stream, {2, 3, 4, 5})))
+    assert red.contained_in == at(places, A)  # the hard answer is wrong here ...
+    assert p[at(places, B)] > 0.3  # ... and says so
+
+
+def test_merged_cover_detections_in_a_swap_leave_most_of_the_probability_on_the_right_cover(stream):
+    frames, _ = swap_stream(stream)
+    red, p, places = red_cover(fold(frames))
+    assert places[red.contained_in] == pytest.approx([-0.14, -0.14], abs=1e-6)
+    assert 0.5 < p[red.contained_in] < 1.0
+
+
+def test_the_paper_rule_reports_neither_covariance_nor_containment(stream):
+    snapshot = fold(shuffle(stream, {2, 3, 4}), PAPER)
+    for o in snapshot.objects:
+        assert o.covariance is None and o.containment is None
+    assert all(
+        "covariance" not in o and "containment" not in o
+        for o in json.loads(snapshot.model_dump_json())["objects"]
+    )
+
+
+def test_process_noise_is_configurable_and_validated(stream):
+    memory = Memory(MemoryConfig(process_noise_m2_per_s=0.0))
+    memory.step(stream.frame(("red cube", (0.0, 0.0, 0.02))))
+    memory.step(stream.frame(("red cube", (0.0, 0.0, 0.02))))
+    for _ in range(3):
+        memory.step(stream.frame())
+    assert memory.snapshot().objects[0].covariance == [[SIGMA2, 0.0], [0.0, SIGMA2]]
+    for bad in (-1e-4, float("nan"), float("inf")):
+        with pytest.raises(ValidationError, match="process_noise_m2_per_s"):
+            MemoryConfig(process_noise_m2_per_s=bad)
+
+
+RECORD = {
+    "id": "obj-0",
+    "label": "red cube",
+    "position": [0.0, 0.0, 0.02],
+    "state": "missing",
+    "first_seen": 0.0,
+    "last_seen": 0.5,
+    "misses": 3,
+    "contained_in": "obj-4",
+    "inferred_position": [0.1, 0.0, 0.02],
+    "covariance": [[1e-4, 0.0], [0.0, 1e-4]],
+    "containment": [{"cover_id": "obj-4", "p": 0.7}, {"cover_id": "obj-5", "p": 0.3}],
+}
+
+
+def test_a_record_with_a_covariance_and_a_containment_validates():
+    record = ObjectRecord.model_validate(RECORD)
+    assert [c.p for c in record.containment or []] == [0.7, 0.3]
+    assert ObjectRecord.model_validate(RECORD | {"covariance": None, "containment": None}).covariance is None
+
+
+@pytest.mark.parametrize(
+    ("change", "error"),
+    [
+        ({"covariance": [[1e-4, 1e-5], [0.0, 1e-4]]}, "symmetric"),
+        ({"covariance": [[-1e-4, 0.0], [0.0, 1e-4]]}, "positive semi-definite"),
+        ({"covariance": [[1e-4, 1.0], [1.0, 1e-4]]}, "positive semi-definite"),
+        ({"covariance": [[1e-4, 0.0], [0.0, float("nan")]]}, "finite number"),
+        ({"covariance": [[1e-4, 0.0, 0.0], [0.0, 1e-4]]}, "at most 2 items"),
+        ({"covariance": [[1e-4, 0.0]]}, "at least 2 items"),
+        ({"containment": [{"cover_id": "obj-4", "p": 0.7}, {"cover_id": "obj-5", "p": 0.2}]}, "sum to 1"),
+        ({"containment": [{"cover_id": "obj-4", "p": 0.5}, {"cover_id": "obj-4", "p": 0.5}]}, "twice"),
+        (
+            {"containment": [{"cover_id": "obj-4", "p": 0.3}, {"cover_id": "obj-5", "p": 0.7}]},
+            "most probable",
+        ),
+        ({"containment": [{"cover_id": "obj-4", "p": 1.2}]}, "less than or equal to 1"),
+        (
+            {"containment": [{"cover_id": "obj-4", "p": 1.0}, {"cover_id": "obj-5", "p": 0.0}]},
+            "greater than 0",
+        ),
+        ({"contained_in": None, "inferred_position": None}, "containment needs contained_in"),
+    ],
+)
+def test_a_bad_covariance_or_containment_is_rejected_with_a_clear_error(change, error):
+    with pytest.raises(ValidationError, match=error):
+        ObjectRecord.model_validate(RECORD | change)

@@ -76,6 +76,8 @@ def test_http_serves_history_objects_events_and_health(
     assert response.headers["content-type"] == "application/json"
     assert response.content == replay(lines).snapshot_json()
     snapshot = MemorySnapshot.model_validate_json(response.content)
+    hidden = [o for o in snapshot.objects if o.contained_in is not None]
+    assert hidden and all(o.covariance and o.containment for o in hidden)  # the uncertainty per track
     first = snapshot.objects[0]
     assert http.get(f"/objects/{first.id}").json() == first.model_dump(mode="json")
     missing = http.get("/objects/obj-999")

@@ -6,7 +6,8 @@ digests were recorded from the update step as it stood before it was reworked fo
 (bench/memory_update.py) and have not changed since: the paper's rule is kept byte for byte. The
 `uncertainty-aware` digests were re-recorded when its confirmation changed (a gate of `confirm_sigmas` x
 `position_sigma_m`, a count kept across `confirm_max_misses` missed frames, no confirmation beside a confirmed
-twin). Any change in what the memory reports changes a digest.
+twin), and again when its records gained `covariance` and `containment` (every other field of every frame's
+snapshot, and every event, unchanged). Any change in what the memory reports changes a digest.
 The streams exercise every rule: ambiguous same-class pieces (Hungarian), new tracks, misses in and out
 of view, containment under moving covers and reappearance, motion onsets and ends, repeated, subnormal
 and long time steps, rejected frames, the k-d tree candidate path, and image-plane coordinates.

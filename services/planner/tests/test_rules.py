@@ -290,7 +290,11 @@ def test_two_covers_claiming_the_cube_are_ambiguous(scenes: Any) -> None:
     (red,) = [o for o in snapshot.objects if o.label == "red cube"]
     other_cover = next(o for o in snapshot.objects if o.label == "grey cover" and o.id != red.contained_in)
     snapshot = _duplicate(
-        snapshot, "red cube", contained_in=other_cover.id, inferred_position=other_cover.position
+        snapshot,
+        "red cube",
+        contained_in=other_cover.id,
+        inferred_position=other_cover.position,
+        containment=[{"cover_id": other_cover.id, "p": 1.0}],
     )
     with pytest.raises(AmbiguousMemory, match="several covers"):
         plan(T4, snapshot)

@@ -69,8 +69,39 @@ def nearest_covers(
     covers = table.cover_rows if covers is None else covers
     if not covers or not rows:
         return [None] * len(rows)
-    cover_xy, xy = table.position[covers, :2], table.position[rows, :2]
-    d = np.hypot(cover_xy[:, 0, None] - xy[:, 0], cover_xy[:, 1, None] - xy[:, 1])  # (covers, rows)
+    d = _cover_distances(table, rows, covers)
     nearest = d.argmin(axis=0)
     within = d.min(axis=0) <= radius
     return [covers[k] if ok else None for k, ok in zip(nearest.tolist(), within.tolist(), strict=True)]
+
+
+def cover_distributions(
+    table: TrackTable, rows: list[int], radius: float, covers: list[int], sigma: float
+) -> list[tuple[int, dict[int, float]] | None]:
+    """Containment as a distribution: for each of the tracks `rows`, the nearest of the cover tracks
+    `covers` within `radius` (planar) of its last pose, as `nearest_covers` finds it, and the probability
+    of each cover within `radius` that the object is under it. Each cover's last detection and the
+    object's are taken to scatter by `sigma` about one place, so their planar offset d has a spread of
+    sqrt(2) x sigma: p ~ exp(-d^2 / (4 sigma^2)). None where no cover is within `radius`."""
+    if not covers or not rows:
+        return [None] * len(rows)
+    d = _cover_distances(table, rows, covers)
+    out: list[tuple[int, dict[int, float]] | None] = []
+    for col in d.T:
+        near = np.flatnonzero(col <= radius)
+        if not near.size:
+            out.append(None)
+            continue
+        sq = col[near] ** 2
+        w = np.exp(-(sq - sq.min()) / (4.0 * sigma * sigma))
+        p = (w / w.sum()).tolist()
+        out.append(
+            (covers[int(col.argmin())], {covers[k]: pk for k, pk in zip(near.tolist(), p, strict=True)})
+        )
+    return out
+
+
+def _cover_distances(table: TrackTable, rows: list[int], covers: list[int]) -> np.ndarray:
+    """Planar distances (covers, rows) between the cover tracks' last poses and the tracks'."""
+    cover_xy, xy = table.position[covers, :2], table.position[rows, :2]
+    return np.asarray(np.hypot(cover_xy[:, 0, None] - xy[:, 0], cover_xy[:, 1, None] - xy[:, 1]))

@@ -33,6 +33,8 @@ class TrackTable:
         self.cover_rows: list[int] = []  # rows of the tracks whose label is a cover label
         self.contained: set[int] = set()  # rows with a containment edge (`cover` != NO_COVER)
         self.pending: set[int] = set()  # contained rows whose edge waits for its cover to settle
+        # uncertainty-aware: each contained row's probability per cover row (`cover` is the most probable)
+        self.cover_p: dict[int, dict[int, float]] = {}
         self._alloc(capacity)
 
     def _alloc(self, capacity: int) -> None:

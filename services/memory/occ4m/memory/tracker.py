@@ -44,7 +44,12 @@ to chance where identical objects meet (docs/memory.md has the T4 cases behind e
   detection within `rest_m` of the one before): at every further miss the nearest cover within
   `containment_m` of the object's last pose takes it. A cube hidden by a cover still in the air is bound to
   the cover that lands on it, not to whichever back-projected cover was nearest when it vanished. The
-  containment is announced when the edge is final and both tracks are confirmed.
+  containment is announced when the edge is final and both tracks are confirmed;
+- every record carries a planar `covariance` (the detector's `position_sigma_m`^2 at a detection, growing by
+  `process_noise_m2_per_s` per second unseen; a contained object's, its covers' mixture), and a contained
+  one its `containment`, a probability per candidate cover, made at the edge from the covers' distances
+  and carried along every ambiguous assignment of cover tracks (`_mix_containment`); `contained_in` is the
+  most probable (docs/memory.md, "Uncertainty per track").
 """
 
 from __future__ import annotations
@@ -61,9 +66,10 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from occ4m.geometry import Calibration, project_points
-from occ4m.memory.relations import nearest_covers, observe_motion
+from occ4m.memory.relations import cover_distributions, nearest_covers, observe_motion
 from occ4m.memory.table import MISSING, NO_COVER, OUT_OF_VIEW, STATE_NAMES, VISIBLE, TrackTable
 from occ4m.schemas import CameraInfo, DetectionFrame, EventKind, MemoryConfig, MemoryEvent, MemorySnapshot
+from occ4m.schemas.memory import MAX_COVER_CANDIDATES
 from occ4m.schemas.types import MAX_COORDINATE_M
 
 #: Cost standing for "not a candidate" inside an ambiguous piece; exceeds any sum of gated distances (of
@@ -71,6 +77,15 @@ from occ4m.schemas.types import MAX_COORDINATE_M
 _INFEASIBLE = 1e6
 #: Most an uncertainty-aware spread grows (twice the world's extent: further says nothing more).
 _MAX_SPREAD = 4 * MAX_COORDINATE_M
+#: Largest planar variance reported (a spread of _MAX_SPREAD).
+_MAX_VAR = _MAX_SPREAD**2
+#: A cover's probability of holding a contained object below this is dropped (the rest renormalised).
+_MIN_P = 1e-6
+#: Most assignment hypotheses weighed for one ambiguous piece holding a contained object's cover; a piece
+#: with more keeps its hard assignment (6 covers exchanged in one frame: 720), as does one whose search
+#: for them takes more than _MAX_SEARCH steps.
+_MAX_HYPOTHESES = 720
+_MAX_SEARCH = 20 * _MAX_HYPOTHESES
 #: Above this many track x detection pairs, candidates come from a k-d tree instead of a dense matrix.
 _DENSE_PAIRS = 4096
 #: The event log kept for `events_since`; older events are dropped (their seq numbers are never reused).
@@ -125,6 +140,7 @@ class Memory:
         objects: list[dict[str, Any]] = []
         tentative: list[dict[str, Any]] = []
         confirmed = tb.confirmed[:n].tolist()
+        var = None if self._paper or not n else self._variances()
         yaw = np.clip(np.round(tb.yaw[:n], 6), -np.pi, np.pi).tolist()  # rounding may pass pi
         for i in range(n):
             events = []
@@ -149,6 +165,12 @@ class Memory:
             }
             if yaw[i] == yaw[i]:  # measured (not NaN); omitted otherwise
                 record["yaw"] = yaw[i]
+            if var is not None:
+                if c != NO_COVER and i in tb.cover_p:
+                    record["covariance"], record["containment"] = self._containment(i, c, var)
+                else:
+                    v = var[i]
+                    record["covariance"] = [[v, 0.0], [0.0, v]]
             (objects if confirmed[i] else tentative).append(record)
         if tentative:
             return {"t": self._t, "frame": self._frame, "objects": objects, "tentative": tentative}
@@ -201,15 +223,18 @@ class Memory:
                 pred[inside] = tb.position[tb.cover[inside]]
                 if spread is not None:
                     spread[inside] = cfg.position_sigma_m
-            rows, cols, shared = self._associate(pred, tb.label_id[:n], points, det_label, spread)
+            pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] | None = [] if tb.cover_p else None
+            rows, cols, shared = self._associate(pred, tb.label_id[:n], points, det_label, spread, pieces)
         else:
             rows = cols = _EMPTY
-            shared = None
+            shared = pieces = None
         if rows.size:
             self._observe(rows, points[cols], pred[rows], shared, t, k, events)
             if yaw is not None:  # a detection without a heading leaves the last one
                 measured = ~np.isnan(yaw[cols])
                 tb.yaw[rows[measured]] = yaw[cols[measured]]
+            if pieces and tb.cover_p:
+                self._mix_containment(pieces, rows, cols, t, k, events)
 
         if rows.size < m:  # unmatched detections open tracks
             is_new = np.ones(m, bool)
@@ -295,9 +320,10 @@ class Memory:
             return
         covers = [c for c in tb.cover_rows if tb.confirmed[c] or tb.state[c] == VISIBLE]
         waiting = sorted(tb.pending.intersection(missed.tolist()).union(candidates))
-        for i, c in zip(waiting, nearest_covers(tb, waiting, radius, covers), strict=True):
-            if c is not None:
-                tb.cover[i] = c
+        sigma = self.config.position_sigma_m
+        for i, found in zip(waiting, cover_distributions(tb, waiting, radius, covers, sigma), strict=True):
+            if found is not None:
+                tb.cover[i], tb.cover_p[i] = found
                 tb.contained.add(i)
                 tb.pending.add(i)
         final = [i for i in sorted(tb.pending.intersection(waiting)) if tb.settled[tb.cover[i]]]
@@ -320,12 +346,14 @@ class Memory:
         obs: np.ndarray,
         det_label: list[int],
         spread: np.ndarray | None = None,
+        pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Per-class Hungarian assignment, gated at `gate_m` (planar) around the predictions, on planar
         distance, or with the tracks' `spread` on the -2 log-likelihood of a planar Gaussian of that
         spread, (distance / spread)^2 + 4 log(spread / position_sigma_m). Returns matched (track rows,
         detection columns) and, with `spread`, which matched detections were shared: candidates of a
-        track left unmatched (None: none was)."""
+        track left unmatched (None: none was). Each ambiguous piece solved (track rows, detection columns,
+        costs, the cost standing for "not a candidate") is appended to `pieces` when given."""
         n, m = len(pred), len(obs)
         if n == 0 or m == 0:
             return _EMPTY, _EMPTY, None
@@ -367,6 +395,8 @@ class Memory:
             cost = np.full((pr.size, pc.size), infeasible)
             cost[np.searchsorted(pr, ar[sel]), np.searchsorted(pc, ac[sel])] = ad[sel]
             i, j = linear_sum_assignment(cost)
+            if pieces is not None:
+                pieces.append((pr, pc, cost, infeasible))
             ok = cost[i, j] < infeasible
             rows.append(pr[i[ok]])
             cols.append(pc[j[ok]])
@@ -416,6 +446,8 @@ class Memory:
         if tb.contained:
             tb.cover[idx] = NO_COVER
             tb.contained.difference_update(reappeared)
+            for i in reappeared:
+                tb.cover_p.pop(i, None)
         onsets, ends = observe_motion(tb, idx, p, previous, t, self.config)
         if not confirmed.all():  # tentative tracks announce nothing
             hidden = set(idx[~confirmed].tolist())
@@ -468,6 +500,72 @@ class Memory:
                 inside = [i for i in sorted(tb.contained) if int(tb.cover[i]) in covers]
                 self._announce_containment(inside, t, frame, events)
         return np.asarray(tb.confirmed[idx])
+
+    def _mix_containment(
+        self,
+        pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]],
+        rows: np.ndarray,
+        cols: np.ndarray,
+        t: float,
+        frame: int,
+        events: list[MemoryEvent],
+    ) -> None:
+        """Carry the contained objects' cover probabilities along the ambiguous pieces of this frame's
+        assignment: in a piece holding a candidate cover, every assignment of the detections the solve
+        matched to the piece's tracks is a hypothesis of likelihood exp(-cost / 2) (the costs are -2
+        log-likelihoods); under each, the cover a track followed is now followed by the track the solve
+        gave that detection to (a cover missed under it: by a track the solve left unmatched). A cover's
+        probability moves accordingly; the most probable cover becomes the edge, announced anew when it
+        changes on a final edge."""
+        tb = self._table
+        owner = dict(zip(cols.tolist(), rows.tolist(), strict=True))  # detection -> track, as solved
+        for pr, pc, cost, infeasible in pieces:
+            tracks = pr.tolist()
+            held = {c for dist in tb.cover_p.values() for c in dist}
+            if held.isdisjoint(tracks):
+                continue
+            transfer = _transfer(tracks, pc.tolist(), cost, infeasible, owner)
+            if transfer is None:
+                continue
+            for i, dist in tb.cover_p.items():
+                if held.isdisjoint(dist.keys() & transfer.keys()):
+                    continue
+                mixed: dict[int, float] = {}
+                for a, p in dist.items():
+                    for b, w in transfer.get(a, {a: 1.0}).items():
+                        mixed[b] = mixed.get(b, 0.0) + p * w
+                tb.cover_p[i] = _normalised(mixed)
+        changed = []
+        for i, dist in tb.cover_p.items():
+            best = max(dist, key=lambda c: (dist[c], -c))
+            if best != tb.cover[i]:
+                tb.cover[i] = best
+                changed.append(i)
+        self._announce_containment(sorted(changed), t, frame, events)
+
+    def _variances(self) -> np.ndarray:
+        """Each track's planar position variance per axis now (uncertainty-aware): the detector's,
+        position_sigma_m^2, grown by process_noise_m2_per_s for every second since its last detection."""
+        cfg, n = self.config, self._table.n
+        age = (self._t or 0.0) - self._table.last_seen[:n]
+        grown = np.minimum(cfg.process_noise_m2_per_s * age, _MAX_VAR)
+        return np.round(cfg.position_sigma_m**2 + grown, 10)
+
+    def _containment(self, i: int, c: int, var: np.ndarray) -> tuple[list[list[float]], list[dict[str, Any]]]:
+        """A contained track's covariance and its candidate covers (the most probable confirmed ones, at most
+        MAX_COVER_CANDIDATES, renormalised, most probable first). The covariance is that of the mixture of its covers' places about the reported
+        one, `c`'s: sum over covers k of p_k (var_k I + (x_k - x_c)(x_k - x_c)^T), so it follows its
+        container and grows with the spread of the candidates."""
+        tb = self._table
+        dist = {k: p for k, p in tb.cover_p[i].items() if tb.confirmed[k]}
+        keys = sorted(dist, key=lambda k: (-dist[k], k))[:MAX_COVER_CANDIDATES]
+        p = np.array([dist[k] for k in keys])
+        p /= p.sum()
+        off = tb.position[keys, :2] - tb.position[c, :2]
+        cov = (p * var[keys]).sum() * np.eye(2) + np.einsum("k,ki,kj->ij", p, off, off)
+        (xx, xy), (_, yy) = np.round(cov, 10).tolist()
+        covers = [{"cover_id": tb.ids[k], "p": q} for k, q in zip(keys, np.round(p, 6).tolist(), strict=True)]
+        return [[xx, xy], [xy, yy]], [entry for entry in covers if entry["p"] > 0]
 
     def _velocity(self, step: np.ndarray, dt: np.ndarray, consecutive: np.ndarray) -> np.ndarray:
         """Constant velocity from consecutive detections only, else zero. World coordinates are bounded
@@ -539,6 +637,64 @@ class Memory:
             self._next_seq += 1
             self._events.append(event)
             events.append(event)
+
+
+def _transfer(
+    tracks: list[int], dets: list[int], cost: np.ndarray, infeasible: float, owner: dict[int, int]
+) -> dict[int, dict[int, float]] | None:
+    """Where the cover each of a piece's `tracks` followed is now, as probabilities over the piece's
+    tracks, from every assignment of the detections the solve matched (`owner`: detection -> track) to
+    the tracks (`cost`, -2 log-likelihoods, over `tracks` x `dets`). None: more than _MAX_HYPOTHESES, or a
+    search of more than _MAX_SEARCH steps."""
+    feasible = cost < infeasible
+    local = {r: a for a, r in enumerate(tracks)}
+    solved = [(j, local[owner[d]]) for j, d in enumerate(dets) if d in owner]
+    hypotheses: list[tuple[float, dict[int, int]]] = []  # (cost, track -> detection)
+    steps = [0]
+
+    def assign(k: int, total: float, chosen: dict[int, int]) -> None:
+        steps[0] += 1
+        if len(hypotheses) > _MAX_HYPOTHESES or steps[0] > _MAX_SEARCH:
+            return
+        if k == len(solved):
+            hypotheses.append((total, dict(chosen)))
+            return
+        j = solved[k][0]
+        for a in np.flatnonzero(feasible[:, j]).tolist():
+            if a not in chosen:
+                chosen[a] = j
+                assign(k + 1, total + float(cost[a, j]), chosen)
+                del chosen[a]
+
+    assign(0, 0.0, {})
+    if not hypotheses or len(hypotheses) > _MAX_HYPOTHESES or steps[0] > _MAX_SEARCH:
+        return None
+    follower = {j: a for j, a in solved}  # detection -> the track the solve gave it to
+    unmatched = sorted(set(range(len(tracks))) - set(follower.values()))
+    best = min(total for total, _ in hypotheses)
+    out: dict[int, dict[int, float]] = {r: {} for r in tracks}
+    weight = 0.0
+    for total, chosen in hypotheses:
+        w = float(np.exp(-(total - best) / 2.0))
+        weight += w
+        dest = {a: follower[j] for a, j in chosen.items()}
+        missed = sorted(set(range(len(tracks))) - set(chosen))  # as many as `unmatched`
+        stay = set(missed) & set(unmatched)
+        dest.update({a: a for a in stay})
+        rest = [a for a in unmatched if a not in stay]
+        dest.update(zip([a for a in missed if a not in stay], rest, strict=True))
+        for a, b in dest.items():
+            row = out[tracks[a]]
+            row[tracks[b]] = row.get(tracks[b], 0.0) + w
+    return {a: {b: w / weight for b, w in row.items()} for a, row in out.items()}
+
+
+def _normalised(dist: dict[int, float]) -> dict[int, float]:
+    """A distribution without its entries below _MIN_P, renormalised, in row order."""
+    total = sum(dist.values())
+    kept = {k: p for k, p in sorted(dist.items()) if p >= _MIN_P * total}
+    total = sum(kept.values())
+    return {k: p / total for k, p in kept.items()}
 
 
 def _yaws(frame: DetectionFrame) -> np.ndarray | None:
