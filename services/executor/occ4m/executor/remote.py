@@ -149,12 +149,39 @@ class Link:
         except ValidationError as exc:
             self._refuse("invalid_snapshot", explain(exc, limit=3))
             return
+        self._take_snapshot(snapshot)
+
+    def _take_snapshot(self, snapshot: MemorySnapshot, only_newer: bool = False) -> bool:
         now = time.monotonic()
         with self.cond:
+            frame = -1 if snapshot.frame is None else snapshot.frame
+            if only_newer and self.snapshot is not None and frame < self.snapshot_frame:
+                return False
             self.snapshot, self.snapshot_rx = snapshot, now
             newest = self.frames[self.camera].header.frame if self.camera in self.frames else -1
             self.pending_since = now if newest > self.snapshot_frame else None
             self.cond.notify_all()
+        return True
+
+    def fetch_snapshot(self, timeout: float = 5.0) -> bool:
+        """Ask `memory/history` for the memory's current snapshot, for an executor that joins mid-episode
+        (lockstep: no new snapshot comes until it commands); True when one was taken (one no older than
+        the newest received)."""
+        try:
+            replies = list(self.session.get(self.keys.history, timeout=timeout))
+        except zenoh.ZError as exc:
+            self._refuse("history", str(exc))
+            return False
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                snapshot = MemorySnapshot.model_validate_json(reply.ok.payload.to_bytes())
+            except ValidationError as exc:
+                self._refuse("invalid_snapshot", explain(exc, limit=3))
+                continue
+            return self._take_snapshot(snapshot, only_newer=True)
+        return False
 
     def _on_frame(self, sample: zenoh.Sample) -> None:
         attachment = sample.attachment.to_bytes() if sample.attachment is not None else b""
@@ -290,6 +317,8 @@ class RemoteRobot:
         if state is None:
             raise RobotError(f"no robot/state on {link.keys.robot_state} within {first_state_timeout:g} s")
         self.current: RobotState = state
+        if state.last_command_seq is not None:  # a restarted executor: the robot refuses seqs it has seen
+            self._seq = max(self._seq, state.last_command_seq + 1)
         # what "hold" commands before the first command: the robot where it is
         self.last_sent = (
             np.asarray(state.base, dtype=np.float64),

@@ -58,6 +58,7 @@ import queue
 import signal
 import threading
 import time
+import uuid
 from collections import Counter, OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -404,6 +405,8 @@ class LiveRobot:
         self.gate = CommandGate(sim.arm_limits, sim.base_limits, lockstep=lockstep)
         self.warn = RateLimitedLog(log)
         self.phase: EpisodePhase = "observing"
+        #: this episode among every one of this robot (an executor restarted mid-plan resumes only its own)
+        self.episode_id = uuid.uuid4().hex[:12]
         self.t = 0.0
         self.frame: int | None = None
         self.seq = -1
@@ -498,6 +501,7 @@ class LiveRobot:
             success=self.success,
         ).model_dump(mode="json")
         msg.update(
+            episode_id=self.episode_id,
             frame=self.frame,
             frames=self.sim.num_frames,
             vocabulary=self.sim.vocabulary,
