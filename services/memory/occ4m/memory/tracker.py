@@ -141,6 +141,8 @@ class Memory:
         tentative: list[dict[str, Any]] = []
         confirmed = tb.confirmed[:n].tolist()
         var = None if self._paper or not n else self._variances()
+        variance = [] if var is None else var.tolist()  # Python floats serialise fastest
+        isotropic: dict[float, list[list[float]]] = {}  # one covariance per distinct variance, shared
         yaw = np.clip(np.round(tb.yaw[:n], 6), -np.pi, np.pi).tolist()  # rounding may pass pi
         for i in range(n):
             events = []
@@ -169,8 +171,11 @@ class Memory:
                 if c != NO_COVER and i in tb.cover_p:
                     record["covariance"], record["containment"] = self._containment(i, c, var)
                 else:
-                    v = var[i]
-                    record["covariance"] = [[v, 0.0], [0.0, v]]
+                    v = variance[i]
+                    cov = isotropic.get(v)
+                    if cov is None:
+                        cov = isotropic[v] = [[v, 0.0], [0.0, v]]
+                    record["covariance"] = cov
             (objects if confirmed[i] else tentative).append(record)
         if tentative:
             return {"t": self._t, "frame": self._frame, "objects": objects, "tentative": tentative}
