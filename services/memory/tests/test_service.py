@@ -162,6 +162,7 @@ def test_memory_service_over_zenoh_matches_the_in_process_replay(shuffle: list[b
                 publisher.put(line)
             assert done.wait(20), f"got {len(snapshots)} of {len(lines)} snapshots"
             expected = replay(lines).snapshot_json()
+            assert b'"covariance"' in expected and b'"containment"' in expected  # the uncertainty per track
             assert snapshots[-1] == expected
             [reply] = list(client.get(keys.history))
             assert reply.ok is not None and reply.ok.payload.to_bytes() == expected
