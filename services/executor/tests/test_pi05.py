@@ -1,4 +1,5 @@
-"""The π0.5 adapter's observation and action mapping, without lerobot or weights."""
+"""The π0.5 adapter's observation and action mapping, without lerobot or weights (with lerobot's classes:
+test_pi05_lerobot.py)."""
 
 from __future__ import annotations
 
@@ -28,8 +29,8 @@ def test_observation_has_the_policy_keys_shapes_and_the_cue_ring_on_the_shoulder
     for key in (pi05.SHOULDER_KEY, pi05.WRIST_KEY):
         assert batch[key].shape == (1, 3, 224, 224) and batch[key].dtype == np.float32
         assert batch[key].min() >= 0.0 and batch[key].max() <= 1.0
-    assert batch[pi05.STATE_KEY].shape == (1, 8)
-    assert batch[pi05.STATE_KEY][0] == pytest.approx(qpos[3:11])
+    assert batch[pi05.STATE_KEY].shape == (1, 12)
+    assert batch[pi05.STATE_KEY][0] == pytest.approx(qpos)
     assert batch[pi05.TASK_KEY] == ["pick"]
     # the ring: yellow pixels around (80, 120), none far from it; the wrist image is untouched
     img = np.rint(batch[pi05.SHOULDER_KEY][0].transpose(1, 2, 0) * 255).astype(np.uint8)
@@ -40,20 +41,19 @@ def test_observation_has_the_policy_keys_shapes_and_the_cue_ring_on_the_shoulder
     assert np.array_equal(np.rint(batch[pi05.WRIST_KEY][0].transpose(1, 2, 0) * 255).astype(np.uint8), wrist)
 
 
-def test_cue_out_of_view_leaves_the_image_and_other_sizes_are_resized():
+def test_cue_out_of_view_leaves_the_image_and_images_keep_their_size():
     shoulder, wrist = images(120, 160)
-    batch = pi05.observation_batch(shoulder, wrist, np.zeros(8), "place", None)
-    assert batch[pi05.SHOULDER_KEY].shape == (1, 3, 224, 224)
-    plain = pi05.observation_batch(shoulder, wrist, np.zeros(8), "place", None)
-    assert np.array_equal(batch[pi05.SHOULDER_KEY], plain[pi05.SHOULDER_KEY])
+    batch = pi05.observation_batch(shoulder, wrist, np.zeros(12), "place", None)
+    assert batch[pi05.SHOULDER_KEY].shape == (1, 3, 120, 160)  # the policy resizes with padding itself
+    assert np.array_equal(np.rint(batch[pi05.SHOULDER_KEY][0].transpose(1, 2, 0) * 255), shoulder)
 
 
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
         ({"skill": "dance"}, "skill must be one of"),
-        ({"qpos": np.zeros(5)}, "qpos must have 12"),
-        ({"qpos": np.full(8, np.nan)}, "non-finite"),
+        ({"qpos": np.zeros(8)}, "qpos must have 12"),
+        ({"qpos": np.full(12, np.nan)}, "non-finite"),
         ({"shoulder_rgb": np.zeros((224, 224), np.uint8)}, "shoulder image must be RGB uint8"),
         ({"wrist_rgb": np.zeros((224, 224, 3), np.float32)}, "wrist image must be RGB uint8"),
     ],
@@ -72,23 +72,22 @@ def test_bad_observations_are_rejected_naming_the_problem(kwargs, message):
         pi05.observation_batch(**args)
 
 
-def test_action_chunk_maps_to_sim_actions_with_the_base_held_and_the_gripper_clipped():
+def test_action_chunk_maps_to_sim_actions_as_the_datasets_rows_with_the_gripper_clipped():
     rng = np.random.default_rng(1)
-    chunk = rng.normal(size=(1, 50, 32))  # LeRobot pads actions to max_action_dim
-    chunk[0, :, 7] = np.linspace(-3, 3, 50)
+    chunk = rng.normal(size=(1, 50, 11))  # the dataset's action: base 3, arm 7, gripper
+    chunk[0, :, 10] = np.linspace(-3, 3, 50)
     steps = pi05.chunk_steps(0.05)
     assert steps == 16  # 0.8 s at 20 Hz
-    actions = pi05.sim_actions(chunk, [0.1, -0.2, 0.3], steps=steps)
+    actions = pi05.sim_actions(chunk, steps=steps)
     assert actions.shape == (16, 11) and actions.dtype == np.float32
-    assert np.all(actions[:, :3] == np.float32([0.1, -0.2, 0.3]))
-    assert actions[:, 3:10] == pytest.approx(chunk[0, :16, :7].astype(np.float32))
+    assert actions[:, :10] == pytest.approx(chunk[0, :16, :10].astype(np.float32))
     assert actions[:, 10].min() >= -1 and actions[:, 10].max() <= 1 and actions[0, 10] == -1
-    with pytest.raises(pi05.MappingError, match=r"\[T, >= 8\]"):
-        pi05.sim_actions(np.zeros((50, 6)), [0, 0, 0])
+    with pytest.raises(pi05.MappingError, match=r"\[T, 11\]"):
+        pi05.sim_actions(np.zeros((50, 32)))
     with pytest.raises(pi05.MappingError, match="one sample"):
-        pi05.sim_actions(np.zeros((2, 50, 8)), [0, 0, 0])
+        pi05.sim_actions(np.zeros((2, 50, 11)))
     with pytest.raises(pi05.MappingError, match="non-finite"):
-        pi05.sim_actions(np.full((50, 8), np.inf), [0, 0, 0])
+        pi05.sim_actions(np.full((50, 11), np.inf))
 
 
 def test_the_adapter_imports_without_lerobot_and_loading_names_what_is_missing():
@@ -97,7 +96,7 @@ def test_the_adapter_imports_without_lerobot_and_loading_names_what_is_missing()
         "import sys, occ4m.executor.pi05 as p\n"
         "print('lerobot' in sys.modules)\n"
         "try:\n"
-        "    p.Pi05Runner.load('lerobot/pi05_base', device='cpu')\n"
+        "    p.import_pi05()\n"
         "except ImportError as exc:\n"
         "    print('ImportError', 'lerobot' in str(exc))\n"
     )

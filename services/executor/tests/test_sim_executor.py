@@ -333,9 +333,13 @@ def test_a_target_the_memory_does_not_hold_fails_the_step_and_stops_the_plan(env
     assert not result.success
 
 
-def test_a_policy_chunk_runs_in_the_live_loop_from_the_pi05_observation(env, recordings):
-    """The π0.5 path without weights: a stand-in predictor receives the live batch (cued shoulder image,
-    fresh wrist image, joint state, skill word) and answers a padded chunk that turns one arm joint."""
+def test_a_pi05_chunk_of_lerobots_policy_runs_in_the_live_loop_as_the_pick_skill(
+    env, recordings, pi05_stubbed
+):
+    """The π0.5 path through lerobot's own PI05Policy and checkpoint processors (its VLM stubbed:
+    conftest): the live batch (cued shoulder image, fresh wrist image, joint state, skill word) goes in, the
+    checkpoint's unnormalized chunk (one arm joint turned by 0.3 rad, gripper open) comes out and the
+    learned pick skill runs it for one chunk on the sim robot."""
     from occ4m.eval.episode import ground_truth_plan
     from occ4m.executor import pi05
     from occ4m.executor.core import Executor
@@ -344,31 +348,40 @@ def test_a_policy_chunk_runs_in_the_live_loop_from_the_pi05_observation(env, rec
     episode, perception, memory = start(env, recordings, 0)
     plan = ground_truth_plan(episode, memory.snapshot())
     ex = Executor(env, plan, memory, perception)
-    gen = ex.run_step(0, plan.steps[0])
-    next(gen)  # the pick's first cue: the binder is live
-    gen.close()
-    q0 = ex.arm.qpos()
+    q0 = ex.robot.qpos()
+    target = np.concatenate([q0[:10], [1.0]])  # base and arm where they are, gripper open
+    target[3] += 0.3  # joint 1 turns by 0.3 rad
+    runner = pi05.Pi05Runner.load(pi05_stubbed.make(target - 1e-4, target + 1e-4), device="cpu")
     seen = []
 
     def predict(batch):
         seen.append((batch, ex.last_rgb.copy(), ex.cues[-1]))
-        chunk = np.zeros((1, 50, 32))  # LeRobot pads to max_action_dim
-        chunk[0, :, :7] = q0[3:10]
-        chunk[0, :, 0] += 0.3  # joint 1 turns by 0.3 rad
-        chunk[0, :, 7] = 1.0  # gripper open
-        return chunk
+        return runner.predict(batch)
 
-    cues = list(pi05.policy_chunk(ex, "pick", predict))
+    ex.skills["pick"] = pi05.learned_skill("pick", predict, chunks=1)
+    gen = ex.run_step(0, plan.steps[0])
+    cues = []
+    try:
+        while True:
+            cues.append(next(gen))
+    except StopIteration as done:
+        assert done.value is True
     batch, rgb, cue = seen[0]
+    assert len(seen) == 1
     assert batch[pi05.TASK_KEY] == ["pick"]
-    assert batch[pi05.STATE_KEY][0] == pytest.approx(q0[3:11].astype(np.float32))
-    assert batch[pi05.SHOULDER_KEY].shape == batch[pi05.WRIST_KEY].shape == (1, 3, 224, 224)
+    assert batch[pi05.STATE_KEY][0] == pytest.approx(q0.astype(np.float32))
     shoulder = np.rint(batch[pi05.SHOULDER_KEY][0].transpose(1, 2, 0) * 255).astype(np.uint8)
     assert cue.in_view and np.array_equal(shoulder, draw_ring(rgb, cue.pixel))  # the live frame + the ring
     assert not np.array_equal(shoulder, rgb)
     wrist = np.rint(batch[pi05.WRIST_KEY][0].transpose(1, 2, 0) * 255).astype(np.uint8)
     assert not np.array_equal(wrist, rgb)  # the other camera
-    assert len(cues) == pi05.chunk_steps(ex.dt) // ex.config.frame_every  # live frames kept coming
+    # what the class's VLM saw: both cameras, the shoulder one carrying the ring
+    assert sum("image" in r for r in pi05_stubbed.records) == 3
+    assert ex.arm_cmd == pytest.approx(target[3:10], abs=2e-3)
+    assert ex.gripper_cmd == pytest.approx(1.0, abs=2e-3)
+    assert ex.base_cmd == pytest.approx(target[:3], abs=2e-3)
+    assert ex.step_results[-1].ok and ex.step_results[-1].checks["policy_chunks"] == 1
+    assert len(cues) >= pi05.chunk_steps(ex.dt) // ex.config.frame_every  # live frames kept coming
     assert all(c.step == 0 and c.target == plan.steps[0].target for c in cues)
-    moved = ex.arm.qpos()[3] - q0[3]
+    moved = ex.robot.qpos()[3] - q0[3]
     assert 0.15 < moved < 0.35

@@ -44,6 +44,7 @@ from occ4m.eval.e2e import StatePerception, executor_available
 from occ4m.eval.episode import ground_truth_plan, make_env, resume, warm_memory
 from occ4m.eval.harness import default_recordings
 from occ4m.executor import Executor, StepResult, draw_ring
+from occ4m.executor.pi05 import ACTION_NAMES, STATE_NAMES  # the features the π0.5 adapter serves
 from occ4m.geometry import Calibration, reproject
 from occ4m.recording import Episode, episode_dir, load_episode
 from occ4m.schemas import PlanStep
@@ -51,8 +52,6 @@ from occ4m.sim.record import parse_seeds, parse_tasks, record_many
 
 PROGRESS = "occ4m-demos.json"
 RECORDED_SKILLS = ("pick", "place")  # the skills with a cued target the paper's executor learns
-STATE_NAMES = ["base_x", "base_y", "base_yaw", *(f"joint{i}" for i in range(1, 8)), "finger_l", "finger_r"]
-ACTION_NAMES = ["base_x", "base_y", "base_yaw", *(f"joint{i}" for i in range(1, 8)), "gripper"]
 CAMERAS = ("shoulder", "wrist")
 
 

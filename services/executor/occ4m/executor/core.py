@@ -41,7 +41,7 @@ from occ4m.executor.loop import LiveLoop, SkillFailure, StepNotes
 from occ4m.executor.motion import MotionPlanningError
 from occ4m.executor.protocols import FramePerception, LiveMemory, RobotEnv
 from occ4m.executor.robot import Robot, RobotError, SimRobot
-from occ4m.executor.skills import get_skill
+from occ4m.executor.skills import Skill, get_skill
 from occ4m.schemas import Cue, Plan, PlanStep
 
 __all__ = ["Execution", "ExecutionResult", "Executor", "StepResult"]
@@ -103,6 +103,8 @@ class Execution(LiveLoop):
         self.step_results: list[StepResult] = []  # one per finished step
         self.on_step_start: list[Callable[[int, PlanStep], None]] = []
         self.on_step_end: list[Callable[[StepResult], None]] = []
+        #: skills run instead of the registered ones, by name (a learned policy's: `occ4m.executor.pi05`)
+        self.skills: dict[str, Skill] = {}
         self._wall = 0.0
 
     def run(self) -> Iterator[Cue]:
@@ -131,7 +133,7 @@ class Execution(LiveLoop):
         try:
             if self.binder is not None:
                 yield from self.observe(force=True)
-            ok = bool((yield from get_skill(step.skill)(self)))
+            ok = bool((yield from (self.skills.get(step.skill) or get_skill(step.skill))(self)))
         except SkillFailure as exc:  # the skill's own check failed (after its retries)
             ok, error, self.notes.cause = False, str(exc), exc.cause
         except (MotionPlanningError, BindingError, RobotError) as exc:

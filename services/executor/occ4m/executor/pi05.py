@@ -2,32 +2,36 @@
 (paper Section 2.3: the low-level policy gets only the current shoulder and wrist images with the rendered
 cue, the joint state and one skill word).
 
-The mapping here is numpy + OpenCV only, so it is importable and testable on any host. The policy itself
-runs on a GPU host in its own environment (Python >= 3.12, `pip install "lerobot[pi]"`): `Pi05Runner`
-imports lerobot and torch only when it is built (README, "Executor", "π0.5 on a GPU host").
+The batch has exactly the features `occ4m demos` writes (`occ4m.eval.demos`, docs/lerobot.md), so a
+checkpoint fine-tuned on that dataset is served with the same names and vectors it was trained on; the
+checkpoint's own preprocessor (lerobot's `PolicyProcessorPipeline`, saved beside the weights by
+`lerobot-train`) renames the cameras to the policy's (`--rename_map`), normalizes, tokenizes and pads, and
+its postprocessor unnormalizes the actions. The mapping is numpy + OpenCV only, importable on any host;
+`Pi05Runner` imports lerobot and torch only when it is built.
 
 Batch (LeRobot conventions, one sample):
 
 | key | value |
 |---|---|
-| `observation.images.base_0_rgb` | shoulder image with the cue ring, float32 [1, 3, 224, 224] in [0, 1] |
-| `observation.images.left_wrist_0_rgb` | wrist image, float32 [1, 3, 224, 224] in [0, 1] |
-| `observation.state` | float32 [1, 8]: the 7 arm joint positions (rad) and the finger opening (m) |
+| `observation.images.shoulder` | shoulder image with the cue ring, float32 [1, 3, H, W] in [0, 1] (the policy resizes with padding to 224) |
+| `observation.images.wrist` | wrist image, float32 [1, 3, H, W] in [0, 1] |
+| `observation.state` | float32 [1, 12]: base x, y, yaw; 7 arm joints (rad); 2 finger joints (m) |
 | `task` | `[skill word]`, e.g. `["pick"]` |
 
-Action: a chunk [T, >= 8] (LeRobot pads to `max_action_dim` 32): 7 absolute arm joint targets (rad) and a
-gripper command in [-1, 1] (+1 open, -1 closed, as ManiSkill's `pd_joint_pos` Panda). Each row becomes one
-sim action [base x, y, yaw (held), arm 7, gripper]; an action chunk is executed for `CHUNK_S` (0.8 s) and
-then the cue is re-grounded and the policy asked again.
+Action: a chunk [T, 11] (the dataset's `action`): base x, y, yaw targets, 7 absolute arm joint targets (rad)
+and a gripper command in [-1, 1] (+1 open, -1 closed, as ManiSkill's `pd_joint_pos` Panda), one row per
+control step, the rows `LiveLoop.run_actions` executes; the first `CHUNK_S` (0.8 s) of a chunk runs, then the
+cue is re-grounded and the policy asked again.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+import json
+from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -39,27 +43,36 @@ from occ4m.schemas import SKILLS, Cue
 if TYPE_CHECKING:
     from occ4m.executor.core import Execution
 
-SHOULDER_KEY = "observation.images.base_0_rgb"
-WRIST_KEY = "observation.images.left_wrist_0_rgb"
+SHOULDER_KEY = "observation.images.shoulder"
+WRIST_KEY = "observation.images.wrist"
 STATE_KEY = "observation.state"
+ACTION_KEY = "action"
 TASK_KEY = "task"
-STATE_DIM = N_ARM + 1
-ACTION_DIM = N_ARM + 1
-IMAGE_SIZE = (224, 224)  # PI05Config.image_resolution (height, width)
+#: the dataset's vector names (`occ4m demos` writes these features; the adapter serves the same)
+STATE_NAMES = ["base_x", "base_y", "base_yaw", *(f"joint{i}" for i in range(1, 8)), "finger_l", "finger_r"]
+ACTION_NAMES = ["base_x", "base_y", "base_yaw", *(f"joint{i}" for i in range(1, 8)), "gripper"]
+STATE_DIM = len(STATE_NAMES)
+ACTION_DIM = len(ACTION_NAMES)
+#: the skills the learned executor runs (the paper's: one checkpoint for pick and place)
+LEARNED_SKILLS = ("pick", "place")
+#: action chunks a learned skill runs before it ends (16 s at 0.8 s a chunk)
+MAX_CHUNKS = 20
 
 
 class MappingError(ValueError):
     """An observation or action that does not fit the policy's interface."""
 
 
-def _image(rgb: np.ndarray, name: str, size: tuple[int, int]) -> NDArray[np.float32]:
+class CheckpointError(ValueError):
+    """A `--checkpoint` folder that is not a lerobot policy checkpoint this adapter can serve."""
+
+
+def _image(rgb: np.ndarray, name: str) -> NDArray[np.float32]:
     if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         shape = getattr(rgb, "shape", None)
         raise MappingError(
             f"{name} image must be RGB uint8 (H, W, 3), got {getattr(rgb, 'dtype', type(rgb))} {shape}"
         )
-    if rgb.shape[:2] != size:
-        rgb = cv2.resize(rgb, (size[1], size[0]), interpolation=cv2.INTER_AREA)
     chw = np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0
     return chw[None]
 
@@ -70,29 +83,22 @@ def observation_batch(
     qpos: Sequence[float] | np.ndarray,
     skill: str,
     cue_pixel: Sequence[float] | None,
-    image_size: tuple[int, int] = IMAGE_SIZE,
 ) -> dict[str, Any]:
-    """One policy input: the cue ring drawn on the shoulder image, both images as CHW floats, the joint
-    state and the skill word. `qpos` is the robot's full qpos (base 3, arm 7, fingers 2) or arm 7 +
-    gripper opening. `cue_pixel` is in the shoulder image's own pixels (None: the cue is not in view)."""
+    """One policy input: the cue ring drawn on the shoulder image, both images as CHW floats, the robot's
+    joint state (base 3, arm 7, fingers 2) and the skill word. `cue_pixel` is in the shoulder image's own
+    pixels (None: the cue is not in view)."""
     if skill not in SKILLS:
         raise MappingError(f"skill must be one of {list(SKILLS)}, got {skill!r}")
-    q = np.asarray(qpos, dtype=np.float64).reshape(-1)
-    if q.size == N_BASE + N_ARM + 2:
-        state = q[N_BASE : N_BASE + N_ARM + 1]
-    elif q.size == STATE_DIM:
-        state = q
-    else:
-        raise MappingError(
-            f"qpos must have {N_BASE + N_ARM + 2} (full robot) or {STATE_DIM} values, got {q.size}"
-        )
+    state = np.asarray(qpos, dtype=np.float64).reshape(-1)
+    if state.size != STATE_DIM:
+        raise MappingError(f"qpos must have {STATE_DIM} values (base 3, arm 7, fingers 2), got {state.size}")
     if not np.isfinite(state).all():
         raise MappingError("qpos has non-finite values")
-    _image(shoulder_rgb, "shoulder", image_size)  # validates before drawing
+    _image(shoulder_rgb, "shoulder")  # validates before drawing
     cued = draw_ring(shoulder_rgb, list(cue_pixel) if cue_pixel is not None else None)
     return {
-        SHOULDER_KEY: _image(cued, "shoulder", image_size),
-        WRIST_KEY: _image(wrist_rgb, "wrist", image_size),
+        SHOULDER_KEY: _image(cued, "shoulder"),
+        WRIST_KEY: _image(wrist_rgb, "wrist"),
         STATE_KEY: state.astype(np.float32)[None],
         TASK_KEY: [skill],
     }
@@ -103,11 +109,9 @@ def chunk_steps(control_dt: float, chunk_s: float = CHUNK_S) -> int:
     return max(1, round(chunk_s / control_dt))
 
 
-def sim_actions(
-    chunk: Any, base_cmd: Sequence[float] | np.ndarray, steps: int | None = None
-) -> NDArray[np.float32]:
-    """Policy action chunk ([T, D] or [1, T, D], numpy or torch, D >= 8) -> sim actions [T', 11]
-    (base held at `base_cmd`, 7 arm joint targets, gripper clipped to [-1, 1]); the first `steps` rows."""
+def sim_actions(chunk: Any, steps: int | None = None) -> NDArray[np.float32]:
+    """Policy action chunk ([T, 11] or [1, T, 11], numpy or torch) -> the rows `run_actions` executes
+    [T', 11] (base 3, arm 7, gripper clipped to [-1, 1]); the first `steps` rows."""
     if hasattr(chunk, "detach"):
         chunk = chunk.detach().float().cpu().numpy()
     a = np.asarray(chunk, dtype=np.float64)
@@ -115,17 +119,14 @@ def sim_actions(
         if a.shape[0] != 1:
             raise MappingError(f"expected one sample, got a batch of {a.shape[0]}")
         a = a[0]
-    if a.ndim != 2 or a.shape[1] < ACTION_DIM or a.shape[0] < 1:
-        raise MappingError(f"action chunk must be [T, >= {ACTION_DIM}], got shape {list(a.shape)}")
-    if not np.isfinite(a[:, :ACTION_DIM]).all():
+    if a.ndim != 2 or a.shape[1] != ACTION_DIM or a.shape[0] < 1:
+        raise MappingError(f"action chunk must be [T, {ACTION_DIM}], got shape {list(a.shape)}")
+    if not np.isfinite(a).all():
         raise MappingError("action chunk has non-finite values")
     if steps is not None:
         a = a[:steps]
-    base = np.asarray(base_cmd, dtype=np.float64).reshape(N_BASE)
-    out = np.empty((a.shape[0], N_BASE + N_ARM + 1), dtype=np.float32)
-    out[:, :N_BASE] = base
-    out[:, N_BASE : N_BASE + N_ARM] = a[:, :N_ARM]
-    out[:, -1] = np.clip(a[:, N_ARM], -1.0, 1.0)
+    out = a.astype(np.float32)
+    out[:, N_BASE + N_ARM] = np.clip(out[:, N_BASE + N_ARM], -1.0, 1.0)
     return out
 
 
@@ -136,23 +137,78 @@ def live_observation(ex: Execution, skill: str) -> dict[str, Any]:
         raise MappingError("the executor has not rendered a shoulder frame yet")
     _, wrist = ex.render("wrist")
     pixel = ex.cues[-1].pixel if ex.cues and ex.cues[-1].in_view else None
-    return observation_batch(ex.last_rgb, wrist, ex.arm.qpos(), skill, pixel)
+    return observation_batch(ex.last_rgb, wrist, ex.robot.qpos(), skill, pixel)
 
 
 def policy_chunk(ex: Execution, skill: str, predict: Callable[[dict[str, Any]], Any]) -> Iterator[Cue]:
     """One action chunk of a learned policy in the live loop: observe, `predict(batch)` a chunk, run its
     first 0.8 s (the cue keeps being reprojected and re-grounded meanwhile), yield the cues."""
     batch = live_observation(ex, skill)
-    actions = sim_actions(predict(batch), ex.base_cmd, steps=chunk_steps(ex.dt, ex.config.chunk_s))
+    actions = sim_actions(predict(batch), steps=chunk_steps(ex.dt, ex.config.chunk_s))
     yield from ex.run_actions(actions)
+
+
+def learned_skill(
+    skill: str, predict: Callable[[dict[str, Any]], Any], chunks: int = MAX_CHUNKS
+) -> Callable[[Execution], Generator[Cue, None, bool]]:
+    """A skill (`occ4m.executor.skills`) run by the policy: `chunks` action chunks with the skill word.
+    The policy has no end signal of its own; the skill counts as done after its chunks and the episode's
+    outcome is the robot's own evaluation."""
+
+    def run(ex: Execution) -> Generator[Cue, None, bool]:
+        for _ in range(chunks):
+            yield from policy_chunk(ex, skill, predict)
+        ex.notes.checks["policy_chunks"] = chunks
+        return True
+
+    return run
+
+
+def check_checkpoint(path: Path) -> Path:
+    """`path` is a lerobot `pretrained_model` folder of a π0.5 policy with weights (or a LoRA adapter) and
+    its saved processors; CheckpointError naming what is missing otherwise. lerobot's `from_pretrained`
+    goes on with random weights where `model.safetensors` is missing: refused here instead."""
+    if not path.is_dir():
+        raise CheckpointError(
+            f"no such checkpoint folder: {str(path)!r}"
+            if not path.exists()
+            else f"{str(path)!r} is not a folder"
+        )
+    config = path / "config.json"
+    try:
+        kind = json.loads(config.read_text()).get("type")
+    except (OSError, ValueError) as exc:
+        raise CheckpointError(f"{config}: not a lerobot policy config ({exc})") from None
+    if kind != "pi05":
+        raise CheckpointError(f"{config}: policy type {kind!r}, not 'pi05'")
+    if not (path / "model.safetensors").is_file() and not (path / "adapter_config.json").is_file():
+        raise CheckpointError(f"{path}: no model.safetensors (nor a LoRA adapter_config.json)")
+    for name in ("policy_preprocessor.json", "policy_postprocessor.json"):
+        if not (path / name).is_file():
+            raise CheckpointError(f"{path}: no {name} (lerobot-train saves it beside the weights)")
+    return path
+
+
+def import_pi05() -> Any:
+    """lerobot's pi05 policy module; ImportError naming lerobot where it is missing or cannot be imported."""
+    try:
+        from occ4m import torchvision_compat
+
+        torchvision_compat.declare_missing_ops()
+        from lerobot.policies.pi05 import modeling_pi05
+    except (ImportError, RuntimeError) as exc:
+        raise ImportError(
+            f"the π0.5 policy needs lerobot with its pi extra (a GPU host, docs/lerobot.md); lerobot cannot be imported here: {exc}"
+        ) from exc
+    return modeling_pi05
 
 
 @dataclass
 class Pi05Runner:
-    """LeRobot's PI05Policy with its pre/post-processors (GPU host only: needs `lerobot[pi]`).
+    """LeRobot's PI05Policy with the pre/post-processors saved in its checkpoint.
 
-    runner = Pi05Runner.load("lerobot/pi05_base", device="cuda")
-    chunk = runner.predict(observation_batch(...))   # [T, D] numpy
+    runner = Pi05Runner.load("outputs/pi05_occ4m/checkpoints/last/pretrained_model", device="cuda")
+    chunk = runner.predict(observation_batch(...))   # [T, 11] numpy
     """
 
     policy: Any
@@ -161,20 +217,38 @@ class Pi05Runner:
     device: str
 
     @classmethod
-    def load(cls, model_id: str, device: str = "cuda") -> Pi05Runner:
-        """ImportError naming lerobot where it is missing or cannot be imported (on this build machine its
-        dataset extra is installed, but the policy's torchvision and transformers needs are not met)."""
-        try:
-            from lerobot.policies.factory import make_pre_post_processors
-            from lerobot.policies.pi05 import PI05Policy
-        except (ImportError, RuntimeError) as exc:
-            raise ImportError(
-                f"the π0.5 policy needs lerobot[pi] (a GPU host, docs/lerobot.md); lerobot cannot be imported here: {exc}"
-            ) from exc
+    def load(cls, checkpoint: str | Path, device: str = "cuda") -> Pi05Runner:
+        """CheckpointError for a folder that is not a π0.5 checkpoint with the dataset's action; ImportError
+        naming lerobot where it cannot be imported (on this build machine only its dataset extra is met)."""
+        path = check_checkpoint(Path(checkpoint))
+        modeling = import_pi05()
+        from lerobot.policies.factory import make_pre_post_processors
 
-        policy = PI05Policy.from_pretrained(model_id).to(device).eval()
+        if (
+            path / "adapter_config.json"
+        ).is_file():  # a LoRA checkpoint: loaded as lerobot's make_policy does
+            try:
+                from peft import PeftConfig, PeftModel
+            except ImportError as exc:
+                raise ImportError(f"{path} is a LoRA adapter: loading it needs peft ({exc})") from exc
+            from lerobot.configs.policies import PreTrainedConfig
+
+            config = PreTrainedConfig.from_pretrained(str(path))
+            peft_config = PeftConfig.from_pretrained(str(path))
+            base = modeling.PI05Policy.from_pretrained(peft_config.base_model_name_or_path, config=config)
+            policy = PeftModel.from_pretrained(base, str(path), config=peft_config)
+        else:
+            policy = modeling.PI05Policy.from_pretrained(str(path))
+            config = policy.config
+        action = config.output_features.get(ACTION_KEY)
+        if action is None or tuple(action.shape) != (ACTION_DIM,):
+            raise CheckpointError(
+                f"{path}: the policy's action is {None if action is None else list(action.shape)}, "
+                f"not the {ACTION_DIM} of `occ4m demos` ({', '.join(ACTION_NAMES)})"
+            )
+        policy = policy.to(device).eval()
         pre, post = make_pre_post_processors(
-            policy.config, model_id, preprocessor_overrides={"device_processor": {"device": device}}
+            config, str(path), preprocessor_overrides={"device_processor": {"device": device}}
         )
         return cls(policy, pre, post, device)
 
