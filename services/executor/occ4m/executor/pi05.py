@@ -196,9 +196,11 @@ def import_pi05() -> Any:
 
         torchvision_compat.declare_missing_ops()
         from lerobot.policies.pi05 import modeling_pi05
-    except (ImportError, RuntimeError) as exc:
+    except (ImportError, RuntimeError, TypeError, ValueError, AttributeError) as exc:
+        # an import can fail in any of these ways where lerobot meets other versions than its own
         raise ImportError(
-            f"the π0.5 policy needs lerobot with its pi extra (a GPU host, docs/lerobot.md); lerobot cannot be imported here: {exc}"
+            "the π0.5 policy needs occ4m-executor[pi05] (lerobot 0.4.4) and lerobot's transformers branch "
+            f"(a GPU host, docs/lerobot.md); lerobot cannot be imported here: {type(exc).__name__}: {exc}"
         ) from exc
     return modeling_pi05
 
