@@ -53,32 +53,40 @@ def test_a_sighting_behind_the_arm_does_not_move_the_target_and_a_clear_one_does
     np.testing.assert_allclose(led.where(target, moved)[0][:2], [0.05, 0.0])
 
 
-def test_a_track_that_takes_over_a_released_object_gives_its_own_object_back_to_the_plan():
+def test_sightings_reach_the_object_the_ledger_knows_there_whichever_track_the_memory_gave_them():
     led = _ledger()
     led.grasped("a", "blue cube", np.array([0.0, 0.0, 0.025]), 1.0)
     bin_xy = np.array([0.14, 0.28, 0.025])
     led.released(bin_xy, 2.0)
     # the memory's track b jumped onto the released cube in the bin; a new track c stands where b was
-    snap = _snap(3.0, _obj("a", (0.3, 0.3), 2.5, state="missing", last_seen=2.5), _obj("b", (0.14, 0.28), 3.0),
+    snap = _snap(3.0, _obj("a", (0.3, 0.3), 2.5, state="missing", last_seen=2.5), _obj("b", (0.141, 0.28), 3.0),
                  _obj("c", (0.0, 0.16), 3.0))  # fmt: skip
-    led.update(snap, EYE, FAR_ARM, TCP_FAR)
-    assert "b" in led.swapped
-    point, track = led.where(Target(track_id="b"), snap)
-    assert track == "c"
-    np.testing.assert_allclose(point[:2], [0.0, 0.16])
-
-
-def test_without_a_track_there_the_swapped_target_is_its_last_clean_place():
-    led = _ledger()
-    led.grasped("a", "blue cube", np.array([0.0, 0.0, 0.025]), 1.0)
-    led.released(np.array([0.14, 0.28, 0.025]), 2.0)
-    snap = _snap(
-        3.0, _obj("a", (0.3, 0.3), 2.5, state="missing", last_seen=2.5), _obj("b", (0.14, 0.28), 3.0)
-    )
     led.update(snap, EYE, FAR_ARM, TCP_FAR)
     point, track = led.where(Target(track_id="b"), snap)
     assert track == "b"
-    np.testing.assert_allclose(point[:2], [0.0, 0.15])
+    np.testing.assert_allclose(point[:2], [0.0, 0.16])  # c's sighting: b's object, 1 cm from its place
+    np.testing.assert_allclose(led.where(Target(track_id="a"), snap)[0][:2], [0.141, 0.28])
+    assert "c" not in led.clean  # no object of its own: it saw b's
+
+
+def test_two_tracks_that_trade_objects_leave_each_object_where_it_is():
+    led = _ledger()
+    snap = _snap(1.0, _obj("a", (0.0, 0.151), 1.0), _obj("b", (0.001, 0.0), 1.0))
+    led.update(snap, EYE, FAR_ARM, TCP_FAR)
+    np.testing.assert_allclose(led.where(Target(track_id="a"), snap)[0][:2], [0.001, 0.0])
+    np.testing.assert_allclose(led.where(Target(track_id="b"), snap)[0][:2], [0.0, 0.151])
+
+
+def test_an_object_seen_far_from_every_known_one_moved_and_a_new_track_there_is_a_new_object():
+    led = _ledger()
+    pushed = _snap(1.0, _obj("a", (0.2, -0.2), 1.0), _obj("b", (0.0, 0.15), 1.0), _obj("n", (-0.2, 0.3), 1.0))
+    led.update(pushed, EYE, FAR_ARM, TCP_FAR)
+    np.testing.assert_allclose(led.where(Target(track_id="a"), pushed)[0][:2], [0.2, -0.2])
+    np.testing.assert_allclose(led.clean["n"][:2], [-0.2, 0.3])
+    # a sighting of the other label near a blue cube reaches no blue object
+    led.update(_snap(2.0, _obj("r", (0.0, 0.15), 2.0, label="red cube")), EYE, FAR_ARM, TCP_FAR)
+    np.testing.assert_allclose(led.clean["b"][:2], [0.0, 0.15])
+    assert "r" in led.clean
 
 
 def test_obstacles_are_the_other_objects_at_their_label_size_and_not_the_target_or_what_is_held():
@@ -118,12 +126,12 @@ def test_an_unknown_track_is_a_binding_error():
 def test_refresh_moves_a_stale_target_to_the_nearest_arm_free_sighting_of_its_label():
     led = _ledger()
     target = Target(track_id="a")
-    # a partly hidden view left a 2 cm off; the arm-free view gives the cube to another track, c
-    led.clean["a"] = np.array([0.0, 0.02, 0.025])
     led.released(np.array([0.14, 0.28, 0.025]), 1.0)  # nothing held: no transfer
     snap = _snap(2.0, _obj("a", (0.0, 0.02), 1.0, state="missing", last_seen=1.0), _obj("b", (0.0, 0.15), 2.0),
                  _obj("c", (0.001, 0.0), 2.0))  # fmt: skip
     led.update(snap, EYE, FAR_ARM, TCP_FAR)
+    # a partly hidden view left a 2 cm off after the arm-free view
+    led.clean["a"] = np.array([0.0, 0.02, 0.025])
     assert led.refresh(target, snap, since=1.5) == pytest.approx(0.02, abs=2e-3)
     np.testing.assert_allclose(led.where(target, snap)[0][:2], [0.001, 0.0])
     # nothing of its label seen since: unchanged; a fixed point: nothing to refresh

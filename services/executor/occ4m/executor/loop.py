@@ -171,7 +171,7 @@ class LiveLoop:
         return np.asarray(self.binder.world_point, dtype=np.float64)
 
     def target_track(self) -> str | None:
-        """The track that gives the target's point now (another than the plan's where the memory swapped
-        them: `ObjectLedger.where`), None for a fixed place."""
+        """The ledger's object the target stands for (the plan's track: `ObjectLedger`), None for a fixed
+        place."""
         assert self.binder is not None and self.binder.step.target is not None
         return self.ledger.where(self.binder.step.target, self.eyes.snapshot())[1]

@@ -5,13 +5,17 @@ does mislead it (T6, `docs/executor.md`, "Self-checks"): a hand above an object 
 detection, and the track, shift toward the camera by 1-2 cm just as the fingers go down; and an object held
 in the air is back-projected onto the table far behind the gripper, where a neighbour's track, hidden by
 the arm, takes it over and then follows the carried object into the bin. The ledger keeps, for every
-track, the position of its last *clean* sighting: detected in the newest frame, with the line of sight
-from the camera to it clear of the arm (`occluded`). It knows what the executor moved: a grasped object is
-at the TCP, a released one where it was let go; the places it emptied (`vacated`) hold no obstacle until
-something is seen there again. A track other than the released object's seen where the executor has just
-released something has been taken over by it (`swapped`): the object the plan meant by that track is
-still where it was last seen cleanly, under the track of the same label nearest that place (or at that
-place if the memory holds none there).
+object it knows, the position of its last *clean* sighting: detected in the newest frame, with the line of
+sight from the camera to it clear of the arm (`occluded`). Its objects are named by the tracks they had
+when the executor started (the plan's track ids), and it tells them apart itself, by elimination: each
+frame, the clean sightings of a label are assigned to the ledger's objects of that label by planar
+distance (`match_radius_m` gate, scipy's `linear_sum_assignment`), whichever track the memory gave them
+to. Nothing moves an object on the table but the arm, and the ledger knows what the arm did: a grasped
+object is at the TCP, a released one where it was let go; so when the memory hands a neighbour's track to
+the carried object, or an object's detections to a new track, the sightings still reach the right object.
+A sighting with no object of its label within the gate moves its own track's object (an object pushed by
+someone else), or is a new object when its track is new. The places the executor emptied (`vacated`)
+hold no obstacle until something is seen there again.
 
 Targets resolve through the ledger (`where`), so re-grounding and re-planning follow what the camera saw of
 an object, never what the arm did to its detection; and the objects other than the target are the arm
@@ -80,7 +84,6 @@ class ObjectLedger:
     clean: dict[str, FloatArray] = field(default_factory=dict)  # track -> last clean position
     clean_t: dict[str, float] = field(default_factory=dict)  # track -> time of that sighting
     labels: dict[str, str] = field(default_factory=dict)
-    swapped: dict[str, FloatArray] = field(default_factory=dict)  # track -> where its own object was
     transfers: list[Transfer] = field(default_factory=list)
     sightings: list[tuple[float, str, FloatArray]] = field(default_factory=list)  # clean, in order
     held: Transfer | None = None
@@ -97,12 +100,14 @@ class ObjectLedger:
                 self.clean_t[obj.id] = float(obj.last_seen)
 
     def update(self, snapshot: MemorySnapshot, eye: FloatArray, arm: FloatArray, tcp: FloatArray) -> None:
-        """Take the clean sightings of the newest frame: tracks detected in it whose line of sight from the
-        camera `eye` clears the arm (a chain of world points) by `occlusion_m`."""
+        """Take the clean sightings of the newest frame (tracks detected in it whose line of sight from the
+        camera `eye` clears the arm, a chain of world points, by `occlusion_m`) and give each to the
+        ledger's object of its label it is assigned to (see the module's docstring)."""
         cfg = self.config
         if snapshot.t is None:
             return
         t = float(snapshot.t)
+        seen: dict[str, list[tuple[str, FloatArray]]] = {}  # label -> (track, position)
         for obj in snapshot.objects:
             self.labels[obj.id] = obj.label
             if obj.state != "visible" or abs(float(obj.last_seen) - t) > 1e-6:
@@ -113,27 +118,35 @@ class ObjectLedger:
                 continue
             if self.held is not None and float(np.hypot(*(p - tcp)[:2])) < cfg.release_radius_m:
                 continue  # beneath the gripper while it carries something
-            self.sightings.append((t, obj.id, p))
-            taken = self._released_near(p, obj.id)
-            if taken is not None:
-                if obj.id not in self.swapped and obj.id in self.clean:
-                    self.swapped[obj.id] = self.clean[obj.id].copy()
-                continue
-            self.clean[obj.id], self.clean_t[obj.id] = p, t
+            seen.setdefault(obj.label, []).append((obj.id, p))
+        for label, sightings in seen.items():
+            for owner, p in self._assign(label, sightings):
+                self.sightings.append((t, owner, p))
+                self.clean[owner], self.clean_t[owner] = p, t
 
-    def _released_near(self, p: FloatArray, track_id: str) -> Transfer | None:
-        """The transfer released near `p` whose object `track_id` is not (a track seen there now, though
-        last seen cleanly elsewhere, took over the released object), or None."""
-        r = self.config.release_radius_m
-        for tr in self.transfers:
-            if tr.release is None or tr.track_id == track_id:
-                continue
-            if float(np.hypot(*(p - tr.release)[:2])) >= r:
-                continue
-            before = self.clean.get(track_id)
-            if before is not None and float(np.hypot(*(before - tr.release)[:2])) >= r:
-                return tr
-        return None
+    def _assign(self, label: str, sightings: list[tuple[str, FloatArray]]) -> list[tuple[str, FloatArray]]:
+        """(object, position) for the sightings of one label and frame: the assignment of the sightings to
+        the ledger's objects of the label (not the held one) within `match_radius_m`; an unassigned sighting
+        goes to its own track where that track's object took no other sighting, else nowhere."""
+        from scipy.optimize import linear_sum_assignment  # the `sim` extra, where skills run (as motion.py)
+
+        held = None if self.held is None else self.held.track_id
+        known = [k for k in self.clean if self.labels.get(k) == label and k != held]
+        pairs: dict[int, str] = {}
+        if known:
+            d = np.array([[float(np.hypot(*(p - self.clean[k])[:2])) for k in known] for _, p in sightings])
+            gate = self.config.match_radius_m
+            rows, cols = linear_sum_assignment(np.where(d < gate, d, gate * 1e3))
+            pairs = {int(i): known[j] for i, j in zip(rows, cols, strict=True) if d[i, j] < gate}
+        taken = set(pairs.values())
+        out = []
+        for i, (track, p) in enumerate(sightings):
+            owner = pairs.get(i)
+            if owner is None and track not in taken and track != held:
+                owner = track
+            if owner is not None:
+                out.append((owner, p))
+        return out
 
     def grasped(self, track_id: str | None, label: str, at: FloatArray, t: float) -> None:
         self.held = Transfer(track_id, label, np.asarray(at, dtype=np.float64), float(t))
@@ -147,7 +160,6 @@ class ObjectLedger:
         if self.held.track_id is not None:
             rest = np.array([at[0], at[1], self.clean.get(self.held.track_id, at)[2]], dtype=np.float64)
             self.clean[self.held.track_id], self.clean_t[self.held.track_id] = rest, float(t)
-            self.swapped.pop(self.held.track_id, None)
         self.held = None
 
     def lost(self) -> None:
@@ -159,8 +171,7 @@ class ObjectLedger:
     # ------------------------------------------------------------------ queries
     def where(self, target: Target, snapshot: MemorySnapshot) -> tuple[FloatArray, str | None]:
         """The world point a target stands for and the track that gives it (None for a fixed point): the
-        track's last clean sighting, its cover's for a contained object; for a swapped track, the track of
-        its label nearest where its object was last seen cleanly."""
+        track's object's last clean sighting, its cover's for a contained object."""
         if target.point is not None:
             return np.asarray(target.point, dtype=np.float64), None
         objects = snapshot.by_id()
@@ -169,8 +180,6 @@ class ObjectLedger:
         obj = objects.get(tid)
         if obj is None:
             raise BindingError(f"track {tid!r} is not in the memory")
-        if tid in self.swapped:
-            return self._substitute(tid, obj.label, objects)
         return self._position(obj, objects), tid
 
     def _position(self, obj: ObjectRecord, objects: dict[str, ObjectRecord]) -> FloatArray:
@@ -180,26 +189,6 @@ class ObjectLedger:
             return np.asarray(obj.inferred_position, dtype=np.float64)
         got = self.clean.get(obj.id)
         return got.copy() if got is not None else np.asarray(obj.position, dtype=np.float64)
-
-    def _substitute(
-        self, tid: str, label: str, objects: dict[str, ObjectRecord]
-    ) -> tuple[FloatArray, str | None]:
-        was = self.swapped[tid]
-        best: tuple[float, str] | None = None
-        for other in objects.values():
-            if other.id == tid or other.label != label or other.id in self.swapped:
-                continue
-            if other.id not in self.clean or self._moved_by_us(other.id):
-                continue
-            d = float(np.hypot(*(self.clean[other.id] - was)[:2]))
-            if d < self.config.match_radius_m and (best is None or d < best[0]):
-                best = (d, other.id)
-        if best is None:
-            return was.copy(), tid
-        return self._position(objects[best[1]], objects), best[1]
-
-    def _moved_by_us(self, track_id: str) -> bool:
-        return any(tr.track_id == track_id for tr in self.transfers)
 
     def refresh(self, target: Target, snapshot: MemorySnapshot, since: float) -> float | None:
         """Re-ground `target` on the arm-free view since `since`: its track's place becomes the nearest
@@ -243,7 +232,7 @@ class ObjectLedger:
     ) -> dict[str, Box]:
         """The objects as box obstacles, by track id: every track with a size (`ExecutorConfig.object_sizes`
         by the label's noun) at its clean position, but not the held object, not a contained one (its cover
-        is the obstacle), not a swapped track (its object is under another), not a track in a place the
+        is the obstacle), not a track in a place the
         executor emptied unless seen there since, and not within `exclude` ((point, planar radius): the
         target and what the fingers are about to touch)."""
         cfg = self.config
@@ -252,7 +241,7 @@ class ObjectLedger:
         objects = snapshot.by_id()
         for obj in objects.values():
             half = cfg.object_half_size(obj.label)
-            if half is None or obj.contained_in is not None or obj.id in self.swapped:
+            if half is None or obj.contained_in is not None:
                 continue
             if self.held is not None and obj.id == self.held.track_id:
                 continue
