@@ -24,10 +24,13 @@ from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from occ4m.executor.core import Execution
+from occ4m.executor.objects import Transfer
 from occ4m.schemas import Cue, Plan
+from occ4m.schemas.types import Finite
 from occ4m.validation import explain
 
 log = logging.getLogger("occ4m.executor.planstate")
@@ -48,6 +51,18 @@ class PlanStateError(ValueError):
         self.kind: PlanStateKind = kind
 
 
+class Held(BaseModel):
+    """The object in the hand when the step started (the executor's ledger: a pick's grasp), so that the
+    resumed step carries it as the one that grasped it did (not as an obstacle in the hand)."""
+
+    model_config = ConfigDict(strict=True, extra="forbid")
+
+    track_id: str | None = Field(default=None, max_length=128)
+    label: str = Field(max_length=200)
+    origin: tuple[Finite, Finite, Finite]
+    t: Finite
+
+
 class PlanState(BaseModel):
     """What the executor persists at the start of every plan step."""
 
@@ -63,6 +78,7 @@ class PlanState(BaseModel):
     plan: Plan
     #: the index of the step under way (the steps before it succeeded)
     step: int = Field(ge=0)
+    held: Held | None = None
 
     @model_validator(mode="after")
     def _step_in_plan(self) -> PlanState:
@@ -172,8 +188,16 @@ class PlanKeeper:
             return None
         return state
 
-    def persist(self, robot: str, episode: Mapping[str, Any], plan_id: str, plan: Plan, step: int) -> None:
-        """Save the step under way; a write that fails is counted, never fatal."""
+    def persist(
+        self,
+        robot: str,
+        episode: Mapping[str, Any],
+        plan_id: str,
+        plan: Plan,
+        step: int,
+        held: Transfer | None = None,
+    ) -> None:
+        """Save the step under way (and what the hand holds); a write that fails is counted, never fatal."""
         if self.store is None:
             return
         episode_id = episode.get("episode_id")
@@ -190,6 +214,14 @@ class PlanKeeper:
                     plan_id=plan_id,
                     plan=plan,
                     step=step,
+                    held=None
+                    if held is None
+                    else Held(
+                        track_id=held.track_id,
+                        label=held.label,
+                        origin=tuple(float(x) for x in held.origin[:3]),  # type: ignore[arg-type]
+                        t=float(held.t_grasp),
+                    ),
                 )
             )
         except (OSError, ValidationError, TypeError, ValueError) as exc:
@@ -216,8 +248,11 @@ class PlanKeeper:
             self.on_error()
 
 
-def steps_from(execution: Execution, start: int) -> Iterator[Cue]:
-    """`execution.run()` from step `start` on (a resumed plan): every cue; a failed step stops it."""
+def steps_from(execution: Execution, start: int, held: Held | None = None) -> Iterator[Cue]:
+    """`execution.run()` from step `start` on (a resumed plan): every cue; a failed step stops it. `held`:
+    the object the hand held when step `start` began, the ledger's again."""
+    if held is not None:
+        execution.ledger.grasped(held.track_id, held.label, np.asarray(held.origin, dtype=np.float64), held.t)
     steps = execution.plan.steps
     for i in range(start, len(steps)):
         if not (yield from execution.run_step(i, steps[i])):

@@ -431,8 +431,17 @@ class RemoteRobot:
             )
         return False
 
-    def _settle(self) -> None:
-        """Return once every input is fresh and nothing is awaited; hold meanwhile (module docstring)."""
+    def rejoin(self) -> None:
+        """For an executor that joins mid-episode (a restart): hold, the robot commanded to stay where it
+        is, until a frame of the memory's camera has arrived (one published before this executor joined
+        never comes; a lockstep robot publishes the next only once commanded), so the step's first look has
+        one. Returns at once when a frame is there or the robot publishes none; RobotError after
+        `hold_timeout`."""
+        self._settle(need_frame=True)
+
+    def _settle(self, need_frame: bool = False) -> None:
+        """Return once every input is fresh and nothing is awaited (`need_frame`: and a frame of the camera
+        has arrived, when the robot publishes any); hold meanwhile (module docstring)."""
         link = self.link
         while True:
             if self.stop.is_set():
@@ -440,6 +449,11 @@ class RemoteRobot:
             with link.cond:
                 now = time.monotonic()
                 reason = self.stale_reason(now)
+                no_frame = (
+                    link.camera not in link.frames and link.state is not None and link.state.frame is not None
+                )
+                if reason is None and need_frame and no_frame:
+                    reason = f"no frame of camera {link.camera!r} yet (joined mid-episode)"
                 if reason is None:
                     if self._waiting():
                         link.cond.wait(0.02)
