@@ -1,7 +1,7 @@
 """The multi-host security sample (deploy/zenoh/) run on loopback: a router process with mutual TLS and
 access control by certificate common name, a memory service process joined through it, and test clients
 holding the other services' certificates. The certificates (a CA, one per service, a rogue CA's) are made by
-openssl here."""
+deploy/zenoh/make-certs.sh here."""
 
 from __future__ import annotations
 
@@ -45,31 +45,16 @@ pytestmark = [
 ]
 
 
-def openssl(*args: str, cwd: Path) -> None:
-    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True)
-
-
-def sign(folder: Path, name: str, cn: str, ca: str, ext: str) -> None:
-    """`name`.key and `name`.pem: a P-256 key and a certificate for `cn`, signed by `ca`.pem."""
-    openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout",
-            f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={cn}", cwd=folder)  # fmt: skip
-    (folder / f"{name}.cnf").write_text(ext)
-    openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key",
-            "-CAcreateserial", "-out", f"{name}.pem", "-days", "1", "-extfile", f"{name}.cnf", cwd=folder)  # fmt: skip
-
-
 def certificates(folder: Path) -> None:
-    """A throw-away CA, the router's certificate for 127.0.0.1 / localhost, one client certificate per
-    identity, and an `executor` certificate signed by another CA (`rogue`)."""
-    for ca in ("ca", "rogue-ca"):
-        openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
-                "-keyout", f"{ca}.key", "-out", f"{ca}.pem", "-days", "1", "-subj", f"/CN=occ4m-{ca}",
-                cwd=folder)  # fmt: skip
-    sign(folder, "router", "localhost", "ca", "subjectAltName=DNS:localhost,IP:127.0.0.1\n")
-    client = "extendedKeyUsage=clientAuth\n"
-    for identity in IDENTITIES:
-        sign(folder, identity, identity, "ca", client)
-    sign(folder, "rogue", "executor", "rogue-ca", client)
+    """deploy/zenoh/make-certs.sh: a throw-away CA, the router's certificate for localhost / 127.0.0.1 and
+    one per identity; and `rogue`: an `executor` certificate signed by another CA."""
+    script = DEPLOY / "make-certs.sh"
+    subprocess.run(
+        ["sh", str(script), str(folder), "localhost", "127.0.0.1"], check=True, capture_output=True
+    )
+    subprocess.run(["sh", str(script), str(folder / "other-ca")], check=True, capture_output=True)
+    for ext in ("key", "pem"):
+        shutil.copy(folder / "other-ca" / f"executor.{ext}", folder / f"rogue.{ext}")
 
 
 @pytest.fixture

@@ -8,7 +8,7 @@
 # OCC4M_ZENOH_CERTS holds ca.pem, router.key / router.pem (subjectAltName DNS:router, the name the services
 # connect to, plus the host's name if clients outside the compose network connect too) and <identity>.key /
 # <identity>.pem for perception, memory, planner, executor and robot (docs/services.md, "Zenoh across
-# hosts", has the openssl commands). Each container sees only the CA and its own key pair, always at
+# hosts"; deploy/zenoh/make-certs.sh makes them all). Each container sees only the CA and its own key pair, always at
 # /etc/occ4m/zenoh/service.{key,pem}, so one service.json5 serves them all. The router's port then speaks
 # TLS only: a client on the host (`occ4m run --join`, `occ4m watch`) needs a certificate too (operator or
 # observer) and a copy of service.json5 naming it.
