@@ -40,7 +40,12 @@ class Stack:
     """The processes of one live episode and this test's subscribers (every status, state and episode)."""
 
     def __init__(
-        self, tmp: Path, recordings: Path, lockstep: bool = True, executor: tuple[str, ...] = ()
+        self,
+        tmp: Path,
+        recordings: Path,
+        lockstep: bool = True,
+        executor: tuple[str, ...] = (),
+        secure: bool = False,
     ) -> None:
         self.tmp, self.lockstep, self.executor_args = tmp, lockstep, list(executor)
         self.episode = episode_dir(recordings, TASK, SEED)
@@ -52,15 +57,19 @@ class Stack:
         self.places.write_text(json.dumps(meta.places()))
         self.journal = tmp / "memory.sqlite"
         port = transport.free_port()
-        self.env = {**os.environ, **transport.TransportConfig.loopback(port, robot=ROBOT).env()}
-        router_env = {
-            **os.environ,
-            **transport.TransportConfig.loopback(port, mode="router", robot=ROBOT).env(),
-        }
+        client = transport.TransportConfig.loopback(port, robot=ROBOT)
+        router = transport.TransportConfig.loopback(port, mode="router", robot=ROBOT)
+        self.configs = {name: client for name in ("memory", "perception", "planner", "executor", "sim")}
+        if secure:  # deploy/zenoh: mutual TLS, each process its own certificate, the router's access control
+            client, router = secure_fabric(tmp / "zenoh", port)
+            self.configs = {name: client.with_overrides(config_file=str(tmp / "zenoh" / f"{IDENTITY.get(name, name)}.json5"))
+                            for name in self.configs}  # fmt: skip
+            client = client.with_overrides(config_file=str(tmp / "zenoh" / "operator.json5"))
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.killed = {"executor"}  # processes allowed to end (the executor after its one episode)
-        self.procs["router"] = self._spawn(["router", "--listen", f"tcp/127.0.0.1:{port}"], router_env)
-        self.session = transport.TransportConfig.loopback(port, robot=ROBOT).open()
+        listen = [] if secure else ["--listen", f"tcp/127.0.0.1:{port}"]
+        self.procs["router"] = self._spawn(["router", *listen], {**os.environ, **router.env()})
+        self.session = client.open()
         self.keys = transport.Keys(ROBOT)
         self.cond = threading.Condition()
         self.statuses: list[tuple[float, ExecutorStatus, dict[str, Any]]] = []
@@ -93,7 +102,7 @@ class Stack:
         }[name]
         if name == "memory":
             args += ["--config", str(self.memory_config)]
-        self.procs[name] = self._spawn(args, self.env)
+        self.procs[name] = self._spawn(args, {**os.environ, **self.configs[name].env()})
 
     # what arrives
     def _on_status(self, message: Message) -> None:
@@ -187,6 +196,43 @@ def test_T1_seed_0_succeeds_by_the_native_criterion(stack: Stack) -> None:
     assert max(np.diff(times)) < 1.0
 
 
+def under_way(stack: Stack, step: int, states: int) -> ExecutorStatus:
+    """The first status running plan step `step`, once the robot has published `states` more states."""
+    running = stack.wait_until(
+        lambda: next((s for _, s, _ in stack.statuses if s.state == "running" and s.step == step), None),
+        400,
+        f"the executor never ran step {step}",
+    )
+    n0 = len(stack.states)
+    stack.wait_until(lambda: len(stack.states) > n0 + states, 120, "the robot did not move")
+    return running
+
+
+#: each process's identity in deploy/zenoh/router.json5 (its certificate's CN), where it is not its name
+IDENTITY = {"sim": "robot"}
+
+
+def secure_fabric(folder: Path, port: int) -> tuple[transport.TransportConfig, transport.TransportConfig]:
+    """deploy/zenoh's router and service configs for loopback in `folder`, with the certificates of
+    deploy/zenoh/make-certs.sh: the client's (config file unset: one `<identity>.json5` per identity) and
+    the router's configuration."""
+    deploy = ROOT / "deploy" / "zenoh"
+    subprocess.run(["sh", str(deploy / "make-certs.sh"), str(folder), "localhost", "127.0.0.1"], check=True,
+                   capture_output=True)  # fmt: skip
+    conf = (deploy / "router.json5").read_text().replace("/etc/occ4m/zenoh/", f"{folder}/")
+    (folder / "router.json5").write_text(conf.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}"))
+    service = (deploy / "service.json5").read_text().replace("/etc/occ4m/zenoh/", f"{folder}/")
+    for identity in ("perception", "memory", "planner", "executor", "robot", "operator"):
+        text = service.replace("service.key", f"{identity}.key").replace("service.pem", f"{identity}.pem")
+        (folder / f"{identity}.json5").write_text(text)
+    endpoint = f"tls/127.0.0.1:{port}"
+    client = transport.TransportConfig(mode="client", connect=(endpoint,), multicast=False, robot=ROBOT)
+    router = transport.TransportConfig(
+        mode="router", multicast=False, robot=ROBOT, config_file=str(folder / "router.json5")
+    )
+    return client, router
+
+
 def still(states: list[RobotState]) -> tuple[float, float]:
     """How far the arm (rad) and the base (m) moved over these states."""
     arm = np.array([s.arm for s in states])
@@ -199,13 +245,7 @@ def test_a_stale_input_during_the_pick_holds_the_robot_and_the_same_step_resumes
     stack: Stack, fault: str
 ) -> None:
     # the pick is under way: running step 0 and the robot has moved for a while
-    running = stack.wait_until(
-        lambda: next((s for _, s, _ in stack.statuses if s.state == "running" and s.step == 0), None),
-        400,
-        "the executor never ran the pick",
-    )
-    n0 = len(stack.states)
-    stack.wait_until(lambda: len(stack.states) > n0 + 60, 120, "the robot did not move")
+    running = under_way(stack, 0, 60)
     killed_at = time.monotonic()
     proc = stack.procs["sim" if fault == "robot" else fault]
     stack.killed.add(fault)
@@ -265,5 +305,20 @@ def test_a_plan_naming_a_track_the_memory_lacks_fails_that_step_with_the_reason(
         assert final["step"] == 0 and final["planner_queries"] == 0  # --plan: the planner is not asked
         assert [s["outcome"] for s in final["steps"]] == ["failed", "not run"]
         assert done["success"] is False and done["commands_accepted"] == 0  # the robot never moved
+    finally:
+        stack.close()
+
+
+def test_T1_seed_0_succeeds_across_mutual_tls_and_the_access_control(
+    tmp_path: Path, recordings: Path
+) -> None:
+    """The same episode with deploy/zenoh's router: every process joins over mutual TLS with its own
+    certificate and may use only its keys (the ACL holds every key the acting loop uses)."""
+    stack = Stack(tmp_path, recordings, secure=True)
+    try:
+        finish(stack)
+        raw = stack.statuses[-1][2]
+        assert raw["planner_queries"] == 1 and all(s["ok"] for s in raw["steps"])
+        assert raw["refused"] == {} and raw["cue_updates"] > 0
     finally:
         stack.close()
