@@ -92,7 +92,7 @@ def test_plans_reject_unknown_skills_and_ambiguous_targets():
         ]
     }
     assert len(Plan.model_validate(ok).steps) == 3
-    with pytest.raises(ValidationError, match="'navigate', 'pick', 'place', 'drop' or 'reset'"):
+    with pytest.raises(ValidationError, match="'drop', 'reset', 'touch', 'press' or 'push'"):
         Plan.model_validate({"steps": [{"skill": "throw", "target": {"track_id": "obj-3"}}]})
     with pytest.raises(ValidationError, match="exactly one"):
         Plan.model_validate(

@@ -8,7 +8,8 @@ from pydantic import BaseModel, Field, model_validator
 
 from occ4m.schemas.types import MESSAGE, Pixel, Time, Vec3
 
-Skill = Literal["navigate", "pick", "place", "drop", "reset"]
+#: touch, press and push act on a fixed-base arm too (the MIKASA-Robo tasks, docs/mikasa.md)
+Skill = Literal["navigate", "pick", "place", "drop", "reset", "touch", "press", "push"]
 SKILLS: tuple[str, ...] = get_args(Skill)
 
 
@@ -34,11 +35,17 @@ class PlanStep(BaseModel):
 
     skill: Skill
     target: Target | None = None
+    #: push only: where the target object is pushed to
+    to: Target | None = None
 
     @model_validator(mode="after")
     def _target_needed(self) -> PlanStep:
         if self.skill != "reset" and self.target is None:
             raise ValueError(f"skill {self.skill!r} needs a target")
+        if (self.skill == "push") != (self.to is not None):
+            raise ValueError(
+                f"a push needs a destination 'to', and only a push has one (skill {self.skill!r})"
+            )
         return self
 
 

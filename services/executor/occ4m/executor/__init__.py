@@ -25,7 +25,7 @@ from occ4m.executor.eyes import Eyes, LocalEyes, Look
 from occ4m.executor.motion import ArmPlanner, MotionPlanningError
 from occ4m.executor.protocols import FramePerception, LiveMemory, RobotEnv, TaskEnv
 from occ4m.executor.render import draw_ring
-from occ4m.executor.robot import Robot, RobotError, SimRobot
+from occ4m.executor.robot import FixedBaseRobot, Robot, RobotError, SimRobot
 from occ4m.executor.skills import Skill, get_skill, register_skill, skill_names
 
 __all__ = [
@@ -39,6 +39,7 @@ __all__ = [
     "Executor",
     "ExecutorConfig",
     "Eyes",
+    "FixedBaseRobot",
     "FramePerception",
     "LiveMemory",
     "LocalEyes",

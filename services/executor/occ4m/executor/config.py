@@ -58,6 +58,17 @@ class ExecutorConfig:
     still_there_m: float = 0.025  # after a lift, the object seen this near the grasp point is not held
     place_tol_m: float = 0.05  # a placed object is seen within this (planar) of where it was let go
     verify_place: bool = False  # True: a place whose object is not seen where it was let go fails the step
+    # arm paths' time parameterisation (mplib): one value for every arm joint (as ManiSkill's own
+    # solutions, 0.9) or one per joint
+    joint_vel_limit: float | tuple[float, ...] = 0.9  # rad/s
+    joint_acc_limit: float | tuple[float, ...] = 0.9  # rad/s^2
+    # touch, press, push (occ4m.executor.skills): the fixed-base arm's contact skills
+    touch_clear_m: float = 0.005  # a touch holds the TCP this far above the object's top
+    still_steps: int = 2  # touch and press end holding the arm still this many control steps
+    still_rad_s: float = 0.05  # ... each with every arm joint slower than this
+    press_above_m: float = 0.03  # a press brings the TCP this far above the button's centre point
+    press_lift_m: float = 0.15  # and comes down from this much higher, and goes back up there
+    push_grip_steps: int = 6  # a push closes the fingers on the object for this many control steps
 
     def object_half_size(self, label: str) -> tuple[float, float, float] | None:
         """The half size of an object of `label` (by its last word), None where it is no obstacle."""
@@ -71,6 +82,13 @@ class ExecutorConfig:
             raise ValueError(f"chunk_s must be positive (math.inf: never re-ground), got {self.chunk_s}")
         if len(self.ready_arm_qpos) != 7:
             raise ValueError(f"ready_arm_qpos must hold the 7 arm joints, got {len(self.ready_arm_qpos)}")
+        for name in ("joint_vel_limit", "joint_acc_limit"):
+            v = getattr(self, name)
+            values = (v,) if isinstance(v, int | float) else tuple(v)
+            if len(values) not in (1, 7) or not all(x > 0 for x in values):
+                raise ValueError(f"{name} must be positive, one value or one per arm joint (7), got {v}")
+        if self.still_steps < 1:
+            raise ValueError(f"still_steps must be at least 1, got {self.still_steps}")
         if self.grasp_retries < 0:
             raise ValueError(f"grasp_retries must be 0 or more, got {self.grasp_retries}")
         if self.look_frames < 1 or self.fresh_frames < 1:

@@ -67,7 +67,7 @@ class LiveLoop:
         self.eyes = eyes
         self.config = config
         self.on_step = on_step
-        self.arm = ArmPlanner(robot)
+        self.arm = ArmPlanner(robot, config.joint_vel_limit, config.joint_acc_limit)
         self.dt = float(robot.dt)
         self.t: float = robot.t
         self.frame = -1  # the newest frame looked at (-1: none yet)

@@ -95,7 +95,12 @@ class ArmPlanner:
     """mplib over the Panda arm of the mobile Panda (`occ4m.executor.robot.Robot`: the env in this process
     or the live robot over Zenoh), with the robot's static scene as obstacles."""
 
-    def __init__(self, robot: Robot, joint_vel_limits: float = 0.9, joint_acc_limits: float = 0.9) -> None:
+    def __init__(
+        self,
+        robot: Robot,
+        joint_vel_limits: float | Sequence[float] = 0.9,
+        joint_acc_limits: float | Sequence[float] = 0.9,
+    ) -> None:
         # mplib and ManiSkill's robot description only where the skills plan arm motions (the `sim` extra)
         import mplib
 

@@ -6,7 +6,7 @@ the base a ramped straight line (paper Section 2.3).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -46,12 +46,17 @@ def reach(
     pose_of: Callable[[FloatArray], FloatArray],
     track: bool = True,
     clear: Sequence[tuple[FloatArray, float]] = (),
+    settle: int | None = None,
+    near: float | None = None,
 ) -> Iterator[Cue]:
     """Move the TCP to `pose_of(target point)` around the memory's objects (none within `clear_m` of the
     target, none within the `clear` (point, radius) pairs); with `track`, a re-grounded target that moved
-    farther than `replan_tol_m` re-plans the rest of the way from where the arm is."""
+    farther than `replan_tol_m` re-plans the rest of the way from where the arm is. Then `settle` control
+    steps holding (half `settle_steps` unless given). `near`: the radius about the target that holds no
+    obstacle, `clear_m` unless given (0: the target itself is one, where the hand must not touch it)."""
     aim = ex.target_point()
-    ex.avoid([(aim, ex.config.clear_m), *clear])
+    near = ex.config.clear_m if near is None else near
+    ex.avoid([(aim, near), *clear])
     path = ex.arm.plan_to_pose(pose_of(aim))
     k = 0
     while k < len(path):
@@ -62,10 +67,25 @@ def reach(
             now = ex.target_point()
             if np.linalg.norm(now - aim) > ex.config.replan_tol_m:
                 aim = now
-                ex.avoid([(aim, ex.config.clear_m), *clear])
+                ex.avoid([(aim, near), *clear])
                 path, k = ex.arm.plan_to_pose(pose_of(aim)), 0
                 ex.replans += 1
-    yield from hold(ex, ex.config.settle_steps // 2)
+    yield from hold(ex, ex.config.settle_steps // 2 if settle is None else settle)
+
+
+def hold_still(ex: Execution, max_steps: int = 40) -> Generator[Cue, None, bool]:
+    """Hold the commands until every arm joint has moved slower than `still_rad_s` for `still_steps`
+    control steps in a row (the joint positions' differences), at most `max_steps`; whether it got still."""
+    cfg = ex.config
+    last, calm = ex.arm.qpos()[N_BASE : N_BASE + N_ARM], 0
+    for _ in range(max_steps):
+        yield from ex.act()
+        q = ex.arm.qpos()[N_BASE : N_BASE + N_ARM]
+        calm = calm + 1 if float(np.abs(q - last).max()) / ex.dt < cfg.still_rad_s else 0
+        last = q
+        if calm >= cfg.still_steps:
+            return True
+    return False
 
 
 def ready(ex: Execution) -> Iterator[Cue]:
@@ -193,3 +213,38 @@ def _in_clear_view(ex: Execution, point: FloatArray) -> bool:
     return (
         sight_clearance(camera_centre(ex.last_camera), point, ex.arm.link_points()) >= ex.config.occlusion_m
     )
+
+
+def check_target(point: FloatArray, mount: FloatArray, max_reach_m: float, what: str) -> FloatArray:
+    """`point` as a world point an arm on `mount` can act on: finite, three coordinates, above the mount's
+    floor, within `max_reach_m` (planar) of the mount; else SkillFailure (cause target) saying why."""
+    p = np.asarray(point, dtype=np.float64).reshape(-1)
+    if p.shape != (3,) or not np.isfinite(p).all():
+        raise SkillFailure("target", f"the {what} is not a finite world point [x, y, z]: {p.tolist()}")
+    planar = float(np.hypot(*(p[:2] - np.asarray(mount, dtype=np.float64)[:2])))
+    if planar > max_reach_m:
+        raise SkillFailure(
+            "target",
+            f"the {what} {np.round(p, 3).tolist()} is {planar:.2f} m from the arm's mount, beyond its reach "
+            f"of {max_reach_m:.2f} m",
+        )
+    if p[2] < float(mount[2]) - 0.05:
+        raise SkillFailure("target", f"the {what} {np.round(p, 3).tolist()} is below the arm's mount")
+    return p
+
+
+def hand_yaw(ex: Execution, yaw: float | None = None) -> float:
+    """The yaw of a top-down hand (as `top_down_grasp`) nearest the hand's yaw now: `yaw` or a half turn
+    from it (the fingers are symmetric; None: the hand's yaw now), so no wrist turns a needless half turn."""
+    from scipy.spatial.transform import Rotation  # with mplib, where arm paths are planned
+
+    model = ex.arm.planner.pinocchio_model
+    model.compute_forward_kinematics(ex.arm.qpos()[N_BASE:])
+    w, x, y, z = model.get_link_pose(ex.arm.planner.link_name_2_idx["panda_hand_tcp"])[3:]
+    mw, mx, my, mz = ex.arm.mount_pose()[3:]
+    R = Rotation.from_quat([mx, my, mz, mw]) * Rotation.from_quat([x, y, z, w])
+    closing = R.as_matrix()[:, 1]
+    now = math.atan2(closing[1], closing[0]) - math.pi / 2
+    if yaw is None:
+        return now
+    return now + (yaw - now + math.pi / 2) % math.pi - math.pi / 2

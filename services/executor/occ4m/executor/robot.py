@@ -112,3 +112,62 @@ class SimRobot:
 
     def evaluate(self) -> Mapping[str, Any]:
         return self.u.evaluate()
+
+
+class FixedBaseRobot(SimRobot):
+    """The robot of a ManiSkill env whose arm stands on a fixed base (the stock Panda of ManiSkill's table
+    tasks: qpos [9], action [8], 7 arm joints and the gripper, control mode `pd_joint_pos`), through the
+    `Robot` layout: the base joints read the mount's x, y and yaw, which never change. A skill that drives
+    the base fails with RobotError (touch, press and push never do; navigate does). `boxes`: the static
+    scene's obstacles.
+
+    `horizon`: the env's episode length in control steps (its `elapsed_steps`); a step past it raises
+    RobotError, so a plan is judged within the episode's own limit. `success_once`: the env's own
+    `success` at any step so far (as MIKASA-Robo's benchmark counts an episode).
+    """
+
+    def __init__(
+        self, env: RobotEnv, t0: float = 0.0, boxes: Sequence[Box] = (), horizon: int | None = None
+    ) -> None:
+        super().__init__(env, t0)
+        self._boxes = list(boxes)
+        self.horizon = horizon
+        self.success_once = False
+        self._pose = super().mount_pose()
+        w, x, y, z = self._pose[3:]
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        self.base = np.array([self._pose[0], self._pose[1], yaw])
+        n = int(self.articulation.get_qpos().shape[-1])
+        if n != 9:
+            raise RobotError(f"a fixed-base Panda has 9 joints (7 arm, 2 fingers), this robot {n}")
+
+    def qpos(self) -> FloatArray:
+        q = np.asarray(self.articulation.get_qpos()[0].cpu().numpy(), dtype=np.float64)
+        return np.concatenate([self.base, q])
+
+    def mount_pose(self) -> FloatArray:
+        return self._pose.copy()
+
+    def collision_boxes(self) -> Sequence[Box]:
+        return list(self._boxes)
+
+    def rest_qpos(self) -> FloatArray:
+        return np.concatenate([self.base, np.asarray(self.u.agent.keyframes["rest"].qpos, dtype=np.float64)])
+
+    def elapsed(self) -> int:
+        """The env's own step count in this episode."""
+        u: Any = self.u  # a ManiSkill env (its elapsed_steps are not part of TaskEnv)
+        return int(np.asarray(u.elapsed_steps).reshape(-1)[0])
+
+    def step(self, base: FloatArray, arm: FloatArray, gripper: float) -> None:
+        if np.abs(np.asarray(base, dtype=np.float64) - self.base).max() > 1e-6:
+            raise RobotError("this robot's base is fixed: a skill that drives the base cannot run on it")
+        if self.horizon is not None and self.elapsed() >= self.horizon:
+            raise RobotError(f"the episode's limit of {self.horizon} control steps is reached")
+        _, _, _, _, info = self.u.step(np.concatenate([arm, [gripper]]).astype(np.float32))
+        self.success_once = self.success_once or _true(info.get("success", False))
+        self._t += self._dt
+
+
+def _true(value: Any) -> bool:
+    return bool(value.any().item()) if hasattr(value, "any") else bool(value)

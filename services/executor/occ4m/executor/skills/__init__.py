@@ -1,4 +1,4 @@
-"""The executor's skills, one module each (pick, place, drop, reset, navigate), found by name:
+"""The executor's skills, one module each (pick, place, drop, reset, navigate; touch, press, push), found by name:
 
     from occ4m.executor.skills import get_skill
     ok = yield from get_skill(step.skill)(executor)

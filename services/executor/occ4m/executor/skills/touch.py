@@ -1,0 +1,60 @@
+"""touch: the TCP brought onto the cued object's top, `touch_clear_m` above it, fingers open and pointing
+down, and the arm held still there (MIKASA-Robo's criterion: the TCP within a few centimetres of the cube's
+top face with the arm at rest). One arm path from where the arm is, around the memory's other objects (the
+hand stays above the target's top all the way: it cannot knock it); the track is followed on the way, and
+once more after it where the hand ended farther than `replan_tol_m` from where the object is seen then. No
+base motion: it runs on a fixed-base arm. The target must be within the arm's reach (else cause target)."""
+
+from __future__ import annotations
+
+from collections.abc import Generator
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from occ4m.executor.motion import OPEN, FloatArray, top_down_grasp
+from occ4m.executor.primitives import check_target, hand_yaw, hold_still, reach
+from occ4m.executor.skills.registry import register_skill
+from occ4m.schemas import Cue
+
+if TYPE_CHECKING:
+    from occ4m.executor.core import Execution
+
+
+def target_label(ex: Execution) -> str:
+    """The label of the track the target follows now ('' for a fixed place or an unknown track)."""
+    track = ex.target_track()
+    obj = ex.eyes.snapshot().by_id().get(track) if track is not None else None
+    return obj.label if obj is not None else ""
+
+
+def top_height(ex: Execution) -> float:
+    """The target's top above its centre point: its half height by label (0 for a flat or unknown one)."""
+    half = ex.config.object_half_size(target_label(ex))
+    return float(half[2]) if half is not None else 0.0
+
+
+@register_skill("touch")
+def touch(ex: Execution) -> Generator[Cue, None, bool]:
+    cfg = ex.config
+    check_target(ex.target_point(), ex.arm.mount_pose(), cfg.max_reach_m, "touch target")
+    ex.gripper_cmd = OPEN  # the fingers open on the way (they straddle the top, touching nothing)
+    yaw = hand_yaw(ex)
+    up = top_height(ex) + cfg.touch_clear_m
+
+    def on_top(p: FloatArray) -> FloatArray:
+        return top_down_grasp(p + [0.0, 0.0, up], yaw)
+
+    yield from reach(ex, on_top, settle=0)
+    still = yield from hold_still(ex)
+    # the memory's place of the object sharpens as the hand comes (the first views of a cube that just
+    # appeared): once more onto where it is seen now, where the hand is farther than `replan_tol_m` from it
+    miss = float(np.linalg.norm(ex.tcp() - ex.target_point() - [0.0, 0.0, up]))
+    if miss > cfg.replan_tol_m:
+        ex.notes.checks["corrected_m"] = round(miss, 4)
+        yield from reach(ex, on_top, settle=0)
+        still = yield from hold_still(ex)
+    aim = ex.target_point() + [0.0, 0.0, up]
+    ex.notes.checks["tcp_error_m"] = round(float(np.linalg.norm(ex.tcp() - aim)), 4)
+    ex.notes.checks["still"] = still
+    return True
