@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from occ4m.planner.cued import cue_nouns, plan_cued
+from occ4m.planner.cued import as_plan, cue_nouns, plan_cued
 from occ4m.planner.errors import AmbiguousMemory, GoalNotUnderstood
 from occ4m.schemas import MemorySnapshot
 
@@ -79,6 +79,25 @@ def test_take_it_back_pushes_to_the_red_target_then_to_the_pre_motion_pose():
     assert first.skill == back.skill == "push" and first.target.track_id == back.target.track_id == "obj-0"
     assert first.to.point == [0.2, -0.02, 0.0]  # a "red target" may be a maroon one
     assert back.to.point == [0.0, 0.13, 0.02]
+
+
+def test_the_actions_become_the_executors_plan_steps_with_the_new_skills():
+    order = ["teal", "red"]
+    cue = [track(i, f"{c} cube", (0.0, 0.0), 0.1 * i, 0.1 * i + 0.05) for i, c in enumerate(order)]
+    now = [track(10 + i, f"{c} cube", (0.2, 0.1 * i), 0.6, 2.0) for i, c in enumerate(["red", "teal"])]
+    button = track(30, "grey button", (-0.1, 0.0), 0.0, 2.0)
+    plan = as_plan(plan_cued(CHAIN, snapshot(*cue, *now, button), cue_end=0.4), CHAIN)
+    assert [(s.skill, s.target.track_id) for s in plan.steps] == [
+        ("touch", "obj-11"), ("touch", "obj-10"), ("press", "obj-30")
+    ]  # fmt: skip
+    snap = snapshot(
+        track(0, "green cube", (0.2, 0.0), 0.0, 2.0, moved_from=(0.0, 0.13)),
+        {**track(1, "red region", (0.2, -0.02), 0.0, 2.0), "position": [0.2, -0.02, 0.0]},
+    )
+    pushes = as_plan(plan_cued(TAKE_BACK, snap)).steps
+    assert [(s.skill, s.target.track_id, s.to.point) for s in pushes] == [
+        ("push", "obj-0", [0.2, -0.02, 0.0]), ("push", "obj-0", [0.0, 0.13, 0.02])
+    ]  # fmt: skip
 
 
 def test_cue_nouns_say_what_the_cue_shows_and_whether_there_is_a_wait():

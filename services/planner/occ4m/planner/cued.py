@@ -33,7 +33,7 @@ import re
 from dataclasses import dataclass
 
 from occ4m.planner.errors import AmbiguousMemory, GoalNotUnderstood, MemoryQueryError
-from occ4m.schemas import MemorySnapshot, ObjectRecord, Target
+from occ4m.schemas import MemorySnapshot, ObjectRecord, Plan, PlanStep, Target
 
 TOUCH_VERBS = frozenset({"touch", "tap", "reach", "poke"})
 PRESS_VERBS = frozenset({"press", "push-button", "hit"})
@@ -225,3 +225,9 @@ def _push(words: list[str], mem: _Memory, last: ObjectRecord | None) -> Action:
         return Action("push", Target(track_id=obj.id), to=_original(obj), label=obj.label)
     place = mem.named(place_words)
     return Action("push", Target(track_id=obj.id), to=Target(point=place.position), label=obj.label)
+
+
+def as_plan(actions: list[Action], goal: str | None = None) -> Plan:
+    """The actions as the executor's plan: one step each, the skill word, its target, a push's `to`."""
+    steps = [PlanStep(skill=a.skill, target=a.target, to=a.to) for a in actions]
+    return Plan(steps=steps, goal=goal, backend="cued")
