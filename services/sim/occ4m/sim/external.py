@@ -87,7 +87,14 @@ def frames_of(obs: dict[str, Any], step: int, cameras: tuple[str, ...] | None = 
 class ExternalEnv:
     """A registered ManiSkill3 env run on the CPU with its own cameras (see the module docstring)."""
 
-    def __init__(self, env_id: str, *, cameras: tuple[str, ...] | None = None, obs_mode: str = "rgb") -> None:
+    def __init__(
+        self,
+        env_id: str,
+        *,
+        cameras: tuple[str, ...] | None = None,
+        obs_mode: str = "rgb",
+        control_mode: str | None = None,
+    ) -> None:
         from occ4m.sim._vulkan import ensure_vulkan  # before sapien is imported
 
         ensure_vulkan()
@@ -96,7 +103,14 @@ class ExternalEnv:
 
         self.env_id = env_id
         self.cameras = cameras
-        self.env = gym.make(env_id, obs_mode=obs_mode, sim_backend="cpu", render_mode=None, num_envs=1)
+        # control_mode None: the env's default (a delta controller: a zero action holds); "pd_joint_pos":
+        # absolute joint targets, what the executor's skills send (held at the reset pose)
+        kwargs: dict[str, Any] = {} if control_mode is None else {"control_mode": control_mode}
+        self.env = gym.make(
+            env_id, obs_mode=obs_mode, sim_backend="cpu", render_mode=None, num_envs=1, **kwargs
+        )
+        self.control_mode = control_mode
+        self._hold: np.ndarray | None = None
         self.steps = 0
         self.info: dict[str, Any] = {}
         self.obs: dict[str, Any] = {}
@@ -107,19 +121,30 @@ class ExternalEnv:
 
     @property
     def max_steps(self) -> int:
-        spec = self.env.spec
-        return int(spec.max_episode_steps) if spec is not None and spec.max_episode_steps else 200
+        import gymnasium as gym  # with mani-skill, above
+
+        # the registered limit (the made env's own spec may not carry it)
+        spec = gym.spec(self.env_id)
+        return int(spec.max_episode_steps) if spec.max_episode_steps else 200
 
     def reset(self, seed: int) -> list[Frame]:
         obs, info = self.env.reset(seed=seed)
+        self._hold = None
+        if self.control_mode == "pd_joint_pos":  # the arm's joints as reset, the gripper open
+            q = np.asarray(self.unwrapped.agent.robot.get_qpos()[0].cpu().numpy(), dtype=np.float32)
+            self._hold = np.concatenate([q[:-2], [1.0]]).astype(np.float32)
         self.steps = 0
         self.info, self.obs = dict(info), obs
         return frames_of(obs, 0, self.cameras)
 
     def step(self, action: np.ndarray | None = None) -> list[Frame]:
-        """One control step (a zero action when None: the robot holds) and its frames."""
+        """One control step (None: the robot holds, a zero action or the reset pose) and its frames."""
         if action is None:
-            action = np.zeros(self.env.action_space.shape or (), dtype=np.float32)
+            action = (
+                self._hold
+                if self._hold is not None
+                else np.zeros(self.env.action_space.shape or (), np.float32)
+            )
         obs, _, _, _, info = self.env.step(action)
         self.steps += 1
         self.info, self.obs = dict(info), obs
