@@ -1,6 +1,9 @@
 """OCC4M on MIKASA-Robo tasks (`occ4m.eval.mikasa`): the detector on each task family's own frames against
-the env's state, and one episode per family through perception, memory and the planner, scored by the
-task's state. Needs the extra mikasa (make setup installs it)."""
+the env's state, one episode per family through perception, memory and the planner, scored by the task's
+state, and end to end (the plan executed by the touch, press and push skills, judged by the env's own
+success) on the smallest variant of RememberColor, FindImposterColor, SeqOfColors and TakeItBack (20-80 s
+each on two shared cores). BunchOfColors and ChainOfColors run the same skills as SeqOfColors (touches,
+then the press) and are checked here through their plans only. Needs the extra mikasa (make setup)."""
 
 from __future__ import annotations
 
@@ -75,3 +78,21 @@ def test_one_episode_per_family_targets_the_right_objects(task):
 
     result = run_episode(task, seed=11)
     assert result.memory_success, result.reason
+
+
+#: end to end, the smallest variant of each family whose skills differ (see the module docstring)
+E2E_FAMILIES = [
+    "RememberColor3-VLA-v0",
+    "FindImposterColor3-VLA-v0",
+    "SeqOfColors3-VLA-v0",
+    "TakeItBack-VLA-v0",
+]
+
+
+@pytest.mark.parametrize("task", E2E_FAMILIES)
+def test_one_episode_per_family_end_to_end_meets_the_tasks_own_success(task):
+    from occ4m.eval.mikasa import run_episode
+
+    result = run_episode(task, seed=11, e2e=True)
+    assert result.memory_success, result.reason
+    assert result.e2e_success, (result.e2e_reason, result.e2e_steps)

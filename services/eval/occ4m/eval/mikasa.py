@@ -1,7 +1,7 @@
 """``occ4m eval --suite mikasa``: OCC4M on the MIKASA-Robo memory tasks, scored against each task's own state
 (docs/mikasa.md).
 
-    occ4m eval --suite mikasa --tasks TASK[,TASK...]|all --seeds A-B --out DIR [--cameras base_camera]
+    occ4m eval --suite mikasa --tasks TASK[,TASK...]|all --seeds A-B --out DIR [--cameras base_camera] [--e2e]
 
 One episode: the registered env (`occ4m.sim.external.ExternalEnv`) steps with the robot holding still; every
 step's frames go through perception (the offline detector, vocabulary and object heights from the scene's
@@ -11,8 +11,11 @@ step at which perception sees none of the kind of object the cue shows (`cue_nou
 objects are back and have been seen `SETTLE_STEPS` steps (or, for an instruction with no wait, after
 `SETTLE_STEPS` steps), the planner reads the instruction over the snapshot once (`plan_cued`).
 `memory_success`: the planner's targets are the right objects, each within the task's own goal radius of the
-right object's position in the env's state (the env's state is read only here). ShellGame tasks are left
-out: they need the YCB models, a download.
+right object's position in the env's state (the env's state is read only here). With `--e2e` the answer
+runs as a `Plan` (`as_plan`) on the env's fixed-base Panda (`pd_joint_pos`, `occ4m.executor.FixedBaseRobot`)
+by the touch, press and push skills, the env's frames going on into the memory; `e2e_success`: the env's own
+success at any step within its registered episode limit. ShellGame tasks are left out: they need the YCB
+models, a download.
 """
 
 from __future__ import annotations
@@ -34,9 +37,9 @@ from occ4m.memory import Memory
 from occ4m.perception.config import OfflineDetectorConfig, PerceptionConfig
 from occ4m.perception.offline import colour_name
 from occ4m.perception.pipeline import Perception
-from occ4m.planner.cued import Action, cue_nouns, plan_cued
+from occ4m.planner.cued import Action, as_plan, cue_nouns, plan_cued
 from occ4m.planner.errors import PlanningError
-from occ4m.schemas import MemoryConfig, MemorySnapshot
+from occ4m.schemas import MemoryConfig, MemorySnapshot, Plan
 from occ4m.sim.record import parse_seeds
 
 #: the task families run: memory of colours, sets, order and places, no downloaded assets
@@ -86,6 +89,10 @@ class EpisodeResult:
     cue_end: float | None
     actions: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
+    #: with --e2e: the env's own success at any step within its episode limit, and the executed steps
+    e2e_success: bool | None = None
+    e2e_reason: str | None = None
+    e2e_steps: list[dict[str, Any]] = field(default_factory=list)
 
 
 def vocabulary(objects: Sequence[Any]) -> tuple[list[str], dict[str, float], dict[str, Any]]:
@@ -101,20 +108,28 @@ def vocabulary(objects: Sequence[Any]) -> tuple[list[str], dict[str, float], dic
     return sorted(phrases), phrases, own
 
 
-def run_episode(task: str, seed: int, cameras: tuple[str, ...] = ("base_camera",)) -> EpisodeResult:
-    """One episode, memory only (the robot holds still); see the module docstring."""
-    from occ4m.sim.external import ExternalEnv  # mani-skill: only where the simulator is
-
+def run_episode(
+    task: str, seed: int, cameras: tuple[str, ...] = ("base_camera",), e2e: bool = False
+) -> EpisodeResult:
+    """One episode, memory only (the robot holds still) or end to end; see the module docstring."""
     _register()
-    env = ExternalEnv(task, cameras=cameras)
+    env = make_env(task, cameras, e2e)
     try:
-        return episode(env, seed)
+        return episode(env, seed, e2e=e2e)
     finally:
         env.close()
 
 
-def episode(env: Any, seed: int) -> EpisodeResult:
-    """One episode on an `ExternalEnv` (reset to `seed`), memory only."""
+def make_env(task: str, cameras: tuple[str, ...], e2e: bool) -> Any:
+    """The task's `ExternalEnv`; end to end with absolute joint targets (`pd_joint_pos`, what the skills
+    send, as MIKASA-Robo's own motion-planning solutions drive these tasks)."""
+    from occ4m.sim.external import ExternalEnv  # mani-skill: only where the simulator is
+
+    return ExternalEnv(task, cameras=cameras, control_mode="pd_joint_pos" if e2e else None)
+
+
+def episode(env: Any, seed: int, e2e: bool = False) -> EpisodeResult:
+    """One episode on an `ExternalEnv` (reset to `seed`), memory only or (`e2e`) executed."""
     task = env.env_id
     start = time.perf_counter()
     frames = env.reset(seed)
@@ -148,13 +163,83 @@ def episode(env: Any, seed: int) -> EpisodeResult:
         actions = plan_cued(instruction, snapshot, cue_end=cue_end)
     except PlanningError as exc:
         return EpisodeResult(
-            task, seed, False, f"planner: {exc}", env.steps, cue_end, [], time.perf_counter() - start
-        )
+            task, seed, False, f"planner: {exc}", env.steps, cue_end, [], time.perf_counter() - start,
+            e2e_success=False if e2e else None, e2e_reason=f"planner: {exc}" if e2e else None,
+        )  # fmt: skip
     ok, reason = score(env.unwrapped, actions, snapshot)
-    return EpisodeResult(
+    result = EpisodeResult(
         task, seed, ok, reason, env.steps, cue_end, [_action_json(a, snapshot) for a in actions],
         time.perf_counter() - start,
     )  # fmt: skip
+    if e2e:
+        execute(env, as_plan(actions, instruction), memory, perception, result, env.scene_objects())
+        result.seconds = time.perf_counter() - start
+    return result
+
+
+#: the arm's paths at the Panda's own joint limits (Franka's datasheet, joints 1-7), not ManiSkill's
+#: solutions' 0.9 rad/s and rad/s^2: these episodes are 25-60 control steps long
+PANDA_VEL_LIMIT = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)  # rad/s
+PANDA_ACC_LIMIT = (15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0)  # rad/s^2
+#: and its reach from the mount with the hand pointing down at the table (the datasheet's 855 mm is the
+#: wrist's; beyond 0.8 m the top-down paths slow to a crawl near the stretched arm's singularity)
+PANDA_REACH_M = 0.80
+#: the table top these tasks' scenes stand on (ManiSkill's TableSceneBuilder: its surface is z = 0), as the
+#: arm planner's obstacle, its top a centimetre below the surface (the arm's mount stands on it)
+TABLE_BOX = ((0.0, 0.0, -0.11, 1.0, 0.0, 0.0, 0.0), (1.2, 1.2, 0.1))
+
+
+def object_sizes(objects: Sequence[Any]) -> tuple[tuple[str, tuple[float, float, float]], ...]:
+    """Half sizes of the scene's loose boxes (cubes: a noun from the shape, not a named part such as a
+    button's base) by noun, like the vocabulary from the scene's primitive actors, never their poses: the
+    executor's obstacle boxes and the tops its touches reach. A fixture is no obstacle: while the arm moves
+    the detector sees a few of its colour elsewhere (the arm's own parts), and their tracks would wall it in."""
+    sizes: dict[str, tuple[float, float, float]] = {}
+    for o in objects:
+        if o.shape == "box" and o.noun in ("cube", "box"):
+            sizes.setdefault(o.noun, tuple(o.half_size))
+    return tuple(sizes.items())
+
+
+def execute(
+    env: Any,
+    plan: Plan,
+    memory: Memory,
+    perception: Perception,
+    result: EpisodeResult,
+    objects: Sequence[Any],
+) -> None:
+    """Run the plan's skills on the env's fixed-base Panda within the episode's own limit, the env's
+    frames going on into the memory; `e2e_success`: the env's own success at any step (as MIKASA-Robo's
+    benchmark counts it)."""
+    from occ4m.executor import Execution, ExecutorConfig, FixedBaseRobot, LocalEyes
+
+    # an object pushed onto a disc is there when its centre is on it: the scene's flat discs' radius
+    discs = [
+        o.half_size[0] for o in objects if o.shape == "cylinder" and o.half_size[2] < 0.25 * o.half_size[0]
+    ]
+    config = ExecutorConfig(
+        camera=env.cameras[0] if env.cameras else "base_camera", object_sizes=object_sizes(objects),
+        place_tol_m=min(discs) if discs else ExecutorConfig.place_tol_m,
+        joint_vel_limit=PANDA_VEL_LIMIT, joint_acc_limit=PANDA_ACC_LIMIT, max_reach_m=PANDA_REACH_M,
+    )  # fmt: skip
+    t0 = env.steps * DT
+    robot = FixedBaseRobot(env, t0=t0, boxes=[TABLE_BOX], horizon=env.max_steps)
+    eyes = LocalEyes(env, memory, perception, config.camera, config.frame_every)
+    execution = Execution(robot, eyes, plan, config)
+    out = execution.execute()
+    result.e2e_success = robot.success_once
+    failed = [s for s in out.steps if not s.ok]
+    result.e2e_reason = (
+        "ok" if robot.success_once
+        else f"step {failed[0].index} {failed[0].skill}: {failed[0].error}" if failed
+        else "the plan ran, the env's success never came"
+    )  # fmt: skip
+    result.e2e_steps = [
+        {"skill": s.skill, "ok": s.ok, "error": s.error, "cause": s.cause, "sim_s": round(s.sim_s, 3),
+         "checks": s.checks}
+        for s in out.steps
+    ]  # fmt: skip
 
 
 def _action_json(a: Action, snapshot: MemorySnapshot) -> dict[str, Any]:
@@ -240,12 +325,23 @@ def write_results(results: list[EpisodeResult], tasks: list[str], seeds: list[in
                 "memory_success": 100.0 * sum(r.memory_success for r in eps) / len(eps),
                 "failures": {f"{r.seed}": r.reason for r in eps if not r.memory_success},
             }
-    mean = float(np.mean([float(c["memory_success"]) for c in conditions.values()])) if conditions else 0.0
+            run = [r for r in eps if r.e2e_success is not None]
+            if run:
+                conditions[task]["e2e_success"] = 100.0 * sum(bool(r.e2e_success) for r in run) / len(run)
+                conditions[task]["e2e_failures"] = {
+                    f"{r.seed}": r.e2e_reason for r in run if not r.e2e_success
+                }
+    means = {
+        key: float(np.mean([float(c[key]) for c in conditions.values()]))
+        for key in ("memory_success", "e2e_success")
+        if conditions and all(key in c for c in conditions.values())
+    }
+    e2e = "e2e_success" in means
     doc = {
         "suite": "mikasa",
         "seeds": seeds,
         "conditions": conditions,
-        "mean": {"memory_success": mean},
+        "mean": means,
         "episodes": [asdict(r) for r in results],
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -254,13 +350,18 @@ def write_results(results: list[EpisodeResult], tasks: list[str], seeds: list[in
         "# OCC4M on MIKASA-Robo",
         "",
         f"Seeds {seeds[0]}-{seeds[-1]}; memory success in % (targets within the task's goal radius of the right "
-        "objects, env state).",
+        "objects, env state)" + ("; end-to-end success in % (the env's own success within its episode limit)."
+                                 if e2e else "."),
         "",
-        "| Task | N | Memory success |",
-        "|---|---:|---:|",
-    ]
-    lines += [f"| {t} | {c['n']} | {c['memory_success']:.0f} |" for t, c in conditions.items()]
-    lines += [f"| Mean | | {mean:.1f} |", ""]
+        "| Task | N | Memory success |" + (" E2E success |" if e2e else ""),
+        "|---|---:|---:|" + ("---:|" if e2e else ""),
+    ]  # fmt: skip
+    for t, c in conditions.items():
+        lines.append(
+            f"| {t} | {c['n']} | {c['memory_success']:.0f} |" + (f" {c['e2e_success']:.0f} |" if e2e else "")
+        )
+    mean = means.get("memory_success", 0.0)
+    lines += [f"| Mean | | {mean:.1f} |" + (f" {means['e2e_success']:.1f} |" if e2e else ""), ""]
     (out / "results.md").write_text("\n".join(lines))
     return out / "results.md"
 
@@ -271,10 +372,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="0-19", type=parse_seeds)
     ap.add_argument("--out", required=True, type=arguments.output_dir)
     ap.add_argument("--cameras", default="base_camera", help="comma list of the env's cameras to perceive")
-    ap.add_argument("--e2e", action="store_true", help="execute the plan (not available yet: refused)")
+    ap.add_argument(
+        "--e2e", action="store_true", help="execute the plan (touch, press, push on the env's Panda)"
+    )
     args = ap.parse_args(argv)
-    if args.e2e:
-        ap.fail("--e2e", "the touch, press and push skills are not registered yet (docs/mikasa.md)")
     try:
         tasks = parse_suite_tasks(args.tasks, registered_tasks())
     except argparse.ArgumentTypeError as exc:
@@ -283,21 +384,22 @@ def main(argv: list[str] | None = None) -> int:
     results: list[EpisodeResult] = []
     episodes = args.out / "episodes"
     episodes.mkdir(parents=True, exist_ok=True)
-    from occ4m.sim.external import ExternalEnv  # mani-skill: only where the simulator is
-
     _register()
     for task in tasks:
         env = None
         for seed in args.seeds:
-            path = episodes / f"{task}_{seed}.json"
+            path = episodes / f"{task}_{seed}{'_e2e' if args.e2e else ''}.json"
             if path.exists():  # a rerun resumes
                 results.append(EpisodeResult(**json.loads(path.read_text())))
                 continue
-            env = env or ExternalEnv(task, cameras=cameras)  # one env per task, reset per seed
-            r = episode(env, seed)
+            env = env or make_env(task, cameras, args.e2e)  # one env per task, reset per seed
+            r = episode(env, seed, e2e=args.e2e)
             path.write_text(json.dumps(asdict(r)) + "\n")
             results.append(r)
-            print(f"{task} seed {seed}: {'ok' if r.memory_success else 'FAIL ' + r.reason}", file=sys.stderr)
+            said = "ok" if r.memory_success else "FAIL " + r.reason
+            if args.e2e:
+                said += f"; e2e {'ok' if r.e2e_success else 'FAIL ' + str(r.e2e_reason)}"
+            print(f"{task} seed {seed}: {said}", file=sys.stderr)
         if env is not None:
             env.close()
     md = write_results(results, tasks, list(args.seeds), args.out)
