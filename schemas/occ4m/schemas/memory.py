@@ -86,7 +86,7 @@ class MemoryConfig(BaseModel):
         le=1000,
         description="uncertainty-aware: consistent detections (each after the first within confirm_sigmas x "
         "position_sigma_m of the track's prediction) before a track is reported in `objects` (1: from its "
-        "first detection)",
+        "first detection), and detections beyond motion_onset_m of its rest pose before a motion onset",
     )
     confirm_sigmas: float = Field(
         4.0,

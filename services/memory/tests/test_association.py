@@ -108,7 +108,7 @@ def test_a_merged_detection_moves_the_resting_track_without_giving_it_a_velocity
         for frame in frames:
             memory.step(frame)
         (resting,) = [o for o in memory.snapshot().objects if o.state == "visible"]
-        assert resting.id == "obj-0" and resting.position[:2] == [0.005, 0.0]
+        assert resting.id == "obj-0" and memory._table.position[0, :2].tolist() == [0.005, 0.0]
         assert memory._table.velocity[0, 0] == pytest.approx(velocity)
 
 
@@ -155,6 +155,63 @@ def test_containment_is_announced_once_the_cover_has_settled(stream):
     assert announced == [(7, "containment"), (7, "containment")]  # landed at frame 6, still at frame 7
 
 
+#: Detector noise below the stated 1 cm sigma but above `rest_m`: consecutive detections of a resting cover
+#: alternate 1.2 cm either side of its place (2.4 cm apart, within 4 sigma; beyond the 1 cm `rest_m`).
+NOISE = (0.012, -0.012)
+
+
+def jittered_swap(stream) -> list[DetectionFrame]:
+    """The red cube at A and the green one at B, covered (the cubes vanish as the covers land), the covers
+    at rest, then exchanged by a half-turn and at rest again; every cover detection `NOISE` off its place."""
+    a, b = np.array([0.0, 0.0]), np.array([0.2, 0.0])
+    places = [(a, b)] * 6 + half_turn(a, b, 8, 1.0) + [(b, a)] * 4
+    scenes: list[Scene] = [[("red cube", (a[0], a[1])), ("green cube", (b[0], b[1]))]] * 3
+    for k, (p, q) in enumerate(places):
+        dx = NOISE[k % 2]
+        scenes.append([(COVER, (p[0] + dx, p[1])), (COVER, (q[0] - dx, q[1]))])
+    return frames_of(stream, scenes)
+
+
+def test_a_cover_at_rest_under_noise_above_rest_m_settles_and_its_cube_follows_it_through_a_swap(stream):
+    # A cover has settled when its consecutive detections are within the detector's noise (confirm_sigmas x
+    # position_sigma_m), not rest_m: held pending, the red cube's edge would be re-judged at each frame it is
+    # missed and taken by whichever cover is nearest its last place, the wrong one once they are swapped.
+    memory = Memory()
+    announced = [e.cover_id for f in jittered_swap(stream) for e in memory.step(f) if e.kind == "containment"]
+    assert len(announced) >= 2  # both edges final
+    snapshot = memory.snapshot()
+    assert cover_of(snapshot, "red cube") == pytest.approx([0.2, 0.0], abs=0.013)  # B, within the noise
+    assert cover_of(snapshot, "green cube") == pytest.approx([0.0, 0.0], abs=0.013)
+    # With a detector stated to be as exact as rest_m / confirm_sigmas, the same noise never settles it.
+    strict = Memory(MemoryConfig(position_sigma_m=0.0025, confirm_hits=1))
+    events = [e.kind for f in jittered_swap(stream) for e in strict.step(f)]
+    assert "containment" not in events
+
+
+def test_a_cube_vanishing_when_its_cover_is_missed_too_is_bound_at_its_next_miss(stream):
+    # The cube vanishes in a frame where the cover coming down on it is missed as well: no cover is near
+    # at its first miss. At the next, the cover is seen on it, and takes it.
+    scenes: list[Scene] = [[("red cube", (0.0, 0.0))]] * 3 + [[]] + [[(COVER, (0.0, 0.0))]] * 3
+    snapshot = fold(frames_of(stream, scenes))
+    assert cover_of(snapshot, "red cube") == [0.0, 0.0]
+    (red,) = [o for o in fold(frames_of(stream, scenes), PAPER).objects if o.label == "red cube"]
+    assert red.contained_in is None  # the paper's rule judges containment at the first miss only
+
+
+def test_containment_is_measured_from_the_rest_pose_of_an_object_at_rest(stream):
+    # The cube's last detection, partly hidden by the cover landing on it, is 4.5 cm off its rest pose,
+    # halfway to a second cover: from there the two covers are equally near; from its rest pose, the cover
+    # on it is the one.
+    cube = [("red cube", (0.0, 0.0))]
+    covers = [(COVER, (0.0, 0.0)), (COVER, (0.09, 0.0))]
+    scenes: list[Scene] = [cube] * 4 + [[("red cube", (0.045, 0.0)), *covers]] + [covers] * 3
+    memory = Memory()
+    for frame in frames_of(stream, scenes):
+        memory.step(frame)
+    red, p, places = red_cover(memory.snapshot())
+    assert places[red.contained_in] == [0.0, 0.0] and p[red.contained_in] > 0.99
+
+
 # -- tentative tracks ----------------------------------------------------------------------------------------
 
 
@@ -173,16 +230,39 @@ def test_a_tentative_track_is_listed_apart_and_announced_at_its_confirmation(str
     assert memory.snapshot_json() == snapshot.model_dump_json().encode()
 
 
-def test_a_track_whose_next_detection_is_off_its_prediction_stays_tentative(stream):
-    # Stop and go, 5 cm at a time: predicted at rest after a stop, moving after a step, never right.
-    xs = [0.0, 0.05, 0.05, 0.10, 0.10, 0.15]
+def test_a_track_whose_detections_hop_beyond_the_gate_stays_tentative(stream):
+    # Detections hopping 6 cm to and fro, beyond the 4 cm gate of its rest pose and of its last detection
+    # moved on along its velocity: never consistent. Seen again where it was last, it is confirmed.
+    xs = [0.0, 0.06, 0.0, 0.06, 0.0, 0.06]
     memory = Memory()
-    frames = frames_of(stream, [[("red cube", (x, 0.0))] for x in [*xs, 0.20]])
+    frames = frames_of(stream, [[("red cube", (x, 0.0))] for x in [*xs, 0.06]])
     for frame in frames[:-1]:
         memory.step(frame)
     assert memory.snapshot().objects == [] and len(memory.snapshot().tentative) == 1
-    memory.step(frames[-1])  # the same step again: as predicted
+    memory.step(frames[-1])
     assert [o.id for o in memory.snapshot().objects] == ["obj-0"]
+
+
+def test_a_tentative_track_restarts_at_rest_where_an_inconsistent_detection_put_it(stream):
+    # A marker first seen 5.5 cm off (a noisy first detection), then where it is, missed once, seen there
+    # again. The second detection restarts the count and the track with it (at rest there, no motion): the
+    # third, where the second was, confirms it. Kept moving from the first pair, the track would be
+    # predicted 11 cm further on and never confirmed.
+    scenes: list[Scene] = [[("cyan marker", (-0.107, 0.026))], [("cyan marker", (-0.1, -0.029))], []]
+    scenes.append([("cyan marker", (-0.108, -0.025))])
+    memory = Memory()
+    for frame in frames_of(stream, scenes):
+        memory.step(frame)
+    (marker,) = memory.snapshot().objects
+    assert marker.motion_events == [] and marker.position[:2] == [-0.108, -0.025]
+
+
+def test_a_tentative_track_moving_faster_than_the_gate_is_confirmed_along_its_velocity(stream):
+    # A cover first seen moving at 5 cm a frame: its second detection is beyond the gate of its first (the
+    # count restarts there), its third is where the second moved on along its velocity.
+    frames = frames_of(stream, [[(COVER, (0.05 * k, 0.0))] for k in range(3)])
+    assert [o.position[0] for o in fold(frames).objects] == [0.1]
+    assert fold(frames[:2]).objects == []
 
 
 @pytest.mark.parametrize("confirm_hits", [1, 3])
@@ -455,3 +535,36 @@ def test_a_record_with_a_covariance_and_a_containment_validates():
 def test_a_bad_covariance_or_containment_is_rejected_with_a_clear_error(change, error):
     with pytest.raises(ValidationError, match=error):
         ObjectRecord.model_validate(RECORD | change)
+
+
+# -- motion onsets under noise ------------------------------------------------------------------------------
+
+
+def test_one_outlying_detection_opens_no_motion_event(stream):
+    # A resting cube's one detection 7 cm off (a false positive taken in a frame the cube was missed), then
+    # the cube where it was: one detection is no motion (confirm_hits: 2). The paper's rule opens an event.
+    scenes: list[Scene] = [[("red cube", (0.0, 0.0))]] * 4 + [[("red cube", (0.07, 0.0))]]
+    scenes += [[("red cube", (0.0, 0.0))]] * 3
+    frames = frames_of(stream, scenes)
+    memory = Memory()
+    kinds = [e.kind for f in frames for e in memory.step(f)]
+    assert "motion_onset" not in kinds and memory.snapshot().objects[0].motion_events == []
+    assert len(fold(frames, PAPER).objects[0].motion_events) == 1
+    assert len(fold(frames, MemoryConfig(confirm_hits=1)).objects[0].motion_events) == 1
+
+
+def test_a_motion_onset_is_confirmed_by_a_second_departed_detection_and_starts_at_the_first(stream):
+    # A cube leaves its rest pose at 6 cm a frame, missed once on the way: the onset is announced at the
+    # second detection beyond motion_onset_m and starts at the first, from the rest pose it left.
+    scenes: list[Scene] = [[("red cube", (0.0, 0.0))]] * 4 + [[("red cube", (0.06, 0.0))], []]
+    scenes += [[("red cube", (0.18, 0.0))]]
+    memory = Memory()
+    onsets = [
+        (e.frame, e.kind)
+        for f in frames_of(stream, scenes)
+        for e in memory.step(f)
+        if e.kind == "motion_onset"
+    ]
+    assert onsets == [(6, "motion_onset")]
+    (event,) = memory.snapshot().objects[0].motion_events
+    assert event.start == 0.4 and event.pre_motion_position == [0.0, 0.0, 0.02]

@@ -7,7 +7,10 @@ digests were recorded from the update step as it stood before it was reworked fo
 `uncertainty-aware` digests were re-recorded when its confirmation changed (a gate of `confirm_sigmas` x
 `position_sigma_m`, a count kept across `confirm_max_misses` missed frames, no confirmation beside a confirmed
 twin), and again when its records gained `covariance` and `containment` (every other field of every frame's
-snapshot, and every event, unchanged). Any change in what the memory reports changes a digest.
+snapshot, and every event, unchanged), and again when it learned to work under the detector's noise (a
+cover settled within that gate, a tentative track restarting at an inconsistent detection, a motion onset
+confirmed by `confirm_hits` detections, containment judged at every miss of an object without an edge and from
+its rest pose). Any change in what the memory reports changes a digest.
 The streams exercise every rule: ambiguous same-class pieces (Hungarian), new tracks, misses in and out
 of view, containment under moving covers and reappearance, motion onsets and ends, repeated, subnormal
 and long time steps, rejected frames, the k-d tree candidate path, and image-plane coordinates.

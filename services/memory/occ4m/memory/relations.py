@@ -16,14 +16,24 @@ IntArray = np.ndarray
 
 
 def observe_motion(
-    table: TrackTable, idx: IntArray, p: np.ndarray, previous: np.ndarray, t: float, config: MemoryConfig
+    table: TrackTable,
+    idx: IntArray,
+    p: np.ndarray,
+    previous: np.ndarray,
+    t: float,
+    config: MemoryConfig,
+    onset_hits: int = 1,
 ) -> tuple[list[int], list[int]]:
     """Fold new detections `p` of tracks `idx` (already stored as their positions) into their motion history.
 
     The rest pose is the mean of the detections within `rest_m` of it, which averages detection noise out.
     Onset: a track departs its rest pose by more than `motion_onset_m`. A moving track comes to rest after
     `rest_frames` consecutive detections each within `rest_m` of the previous one (`previous`); its new
-    rest pose starts there, so a later departure opens a new event. Returns (onsets, ends) as track indices.
+    rest pose starts there, so a later departure opens a new event. With `onset_hits`
+    > 1 an onset needs that many detections in a row beyond `motion_onset_m` (a miss between them pauses the
+    row, a detection within it restarts it): one outlying detection (a false positive taken in a missed
+    frame, a jitter's tail) moves no object. The event then starts at the first of them, from the rest pose
+    it left. Returns (onsets, ends) as track indices.
     """
     moving = table.moving[idx]
     any_moving = bool(moving.any())
@@ -37,11 +47,23 @@ def observe_motion(
         settle &= ~moving
     table.rest_sum[idx] = np.where(settle[:, None], rest_sum + p, rest_sum)
     table.rest_count[idx] = rest_count + settle
+    start = None
+    departed = table.departed[idx] if onset_hits > 1 else None
+    if departed is not None and (onset.any() or departed.any()):  # a departure to count or to forget
+        first = idx[onset & (departed == 0)]
+        table.departed_t[first] = t
+        table.departed_from[first] = rest[onset & (departed == 0)]
+        departed = np.where(onset, departed + 1, 0)
+        table.departed[idx] = departed
+        onset = departed >= onset_hits
+        start, rest = table.departed_t[idx], table.departed_from[idx]
     onsets = idx[onset].tolist()
     if onsets:
-        for i, pre in zip(onsets, rest[onset].tolist(), strict=True):
-            table.motion_events[i].append(MotionRecord(start=t, pre_motion_position=(pre[0], pre[1], pre[2])))
+        starts = [t] * len(onsets) if start is None else start[onset].tolist()
+        for i, s, pre in zip(onsets, starts, rest[onset].tolist(), strict=True):
+            table.motion_events[i].append(MotionRecord(start=s, pre_motion_position=(pre[0], pre[1], pre[2])))
         table.moving[onsets] = True  # `still` is 0 already: a resting track's count is always 0
+        table.departed[onsets] = 0
     if not any_moving:
         return onsets, []
     still = np.where(moving & (_norm(p - previous) < config.rest_m), table.still[idx] + 1, 0)
@@ -76,16 +98,22 @@ def nearest_covers(
 
 
 def cover_distributions(
-    table: TrackTable, rows: list[int], radius: float, covers: list[int], sigma: float
+    table: TrackTable,
+    rows: list[int],
+    radius: float,
+    covers: list[int],
+    sigma: float,
+    where: np.ndarray | None = None,
 ) -> list[tuple[int, dict[int, float]] | None]:
     """Containment as a distribution: for each of the tracks `rows`, the nearest of the cover tracks
     `covers` within `radius` (planar) of its last pose, as `nearest_covers` finds it, and the probability
     of each cover within `radius` that the object is under it. Each cover's last detection and the
     object's are taken to scatter by `sigma` about one place, so their planar offset d has a spread of
-    sqrt(2) x sigma: p ~ exp(-d^2 / (4 sigma^2)). None where no cover is within `radius`."""
+    sqrt(2) x sigma: p ~ exp(-d^2 / (4 sigma^2)). `where`: the tracks' places to measure from (planar,
+    one row per track; default their last poses). None where no cover is within `radius`."""
     if not covers or not rows:
         return [None] * len(rows)
-    d = _cover_distances(table, rows, covers)
+    d = _cover_distances(table, rows, covers, where)
     out: list[tuple[int, dict[int, float]] | None] = []
     for col in d.T:
         near = np.flatnonzero(col <= radius)
@@ -101,7 +129,9 @@ def cover_distributions(
     return out
 
 
-def _cover_distances(table: TrackTable, rows: list[int], covers: list[int]) -> np.ndarray:
-    """Planar distances (covers, rows) between the cover tracks' last poses and the tracks'."""
-    cover_xy, xy = table.position[covers, :2], table.position[rows, :2]
+def _cover_distances(
+    table: TrackTable, rows: list[int], covers: list[int], where: np.ndarray | None = None
+) -> np.ndarray:
+    """Planar distances (covers, rows) between the cover tracks' last poses and the tracks' (or `where`)."""
+    cover_xy, xy = table.position[covers, :2], table.position[rows, :2] if where is None else where
     return np.asarray(np.hypot(cover_xy[:, 0, None] - xy[:, 0], cover_xy[:, 1, None] - xy[:, 1]))

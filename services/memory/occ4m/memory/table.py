@@ -58,6 +58,11 @@ class TrackTable:
         self.rest_count = grow(get("rest_count"), (capacity,), np.int64)
         self.moving = grow(get("moving"), (capacity,), np.bool_, False)
         self.still = grow(get("still"), (capacity,), np.int64)
+        # uncertainty-aware: a resting track's detections in a row beyond the motion onset, since when, and the
+        # rest pose they left (the onset is confirmed by `confirm_hits` of them)
+        self.departed = grow(get("departed"), (capacity,), np.int64)
+        self.departed_t = grow(get("departed_t"), (capacity,), np.float64)
+        self.departed_from = grow(get("departed_from"), (capacity, 3), np.float64)
         self.confirmed = grow(get("confirmed"), (capacity,), np.bool_, True)  # reported in `objects`
         self.run = grow(get("run"), (capacity,), np.int64)  # a tentative track's consistent detections
         self.yaw = grow(get("yaw"), (capacity,), np.float64, np.nan)  # last measured heading (NaN: none)
@@ -103,3 +108,4 @@ class TrackTable:
         self.rest_count[i] = 1
         self.moving[i] = False
         self.still[i] = 0
+        self.departed[i] = 0

@@ -35,16 +35,26 @@ to chance where identical objects meet (docs/memory.md has the T4 cases behind e
   `confirm_sigmas` x `position_sigma_m` of its prediction (a gate that follows the detector's stated
   noise), at most `confirm_max_misses` missed frames after the one before (a short miss pauses the count,
   a longer one restarts it), and not beside a confirmed track of its label detected in the same frame (a
-  duplicated detection is no new object). It is listed under the snapshot's `tentative`, not in `objects`,
+  duplicated detection is no new object); the prediction is its rest pose or, as well, its last detection
+  moved on along its velocity (a track just seen may be at rest or moving). A detection that is not
+  consistent restarts the count and the track with it: at rest there, with no motion of its own (a noisy
+  first detection is no motion). It is listed under the snapshot's `tentative`, not in `objects`,
   announcing nothing until `track_created` at its confirmation. A cover seen once while it is lowered,
   back-projected onto the table plane far from where it lands, stays a tentative track and never reaches
   the planner;
-- a containment edge (made at the first miss in view, to the nearest cover among the confirmed ones and
-  the tentative ones detected in that frame) stays pending while its cover has not settled (its last
-  detection within `rest_m` of the one before): at every further miss the nearest cover within
-  `containment_m` of the object's last pose takes it. A cube hidden by a cover still in the air is bound to
-  the cover that lands on it, not to whichever back-projected cover was nearest when it vanished. The
-  containment is announced when the edge is final and both tracks are confirmed;
+- a motion onset needs `confirm_hits` detections in a row beyond `motion_onset_m` of the rest pose (one
+  outlying detection, a false positive taken in a missed frame or a jitter's tail, moves nothing); the
+  event starts at the first of them. A track with such a departure to confirm is predicted from its last
+  detection, not at its rest pose;
+- a containment edge (made at a miss in view of a track without one, to the nearest cover among the
+  confirmed ones and the tentative ones detected in that frame, measured from the object's rest pose if
+  it is at rest, else from its last pose) stays pending while its cover has not settled (its last
+  detection within `rest_m`, or `confirm_sigmas` x `position_sigma_m` where that is larger, of the one
+  before: the detector's noise): at every further miss the nearest cover within `containment_m` takes it.
+  A cube hidden by a cover still in the air is bound to the cover that lands on it, not to whichever
+  back-projected cover was nearest when it vanished; one that vanished while its cover was missed too is
+  bound at its next miss. The containment is announced when the edge is final and both tracks are
+  confirmed;
 - every record carries a planar `covariance` (the detector's `position_sigma_m`^2 at a detection, growing by
   `process_noise_m2_per_s` per second unseen; a contained object's, its covers' mixture), and a contained
   one its `containment`, a probability per candidate cover, made at the edge from the covers' distances
@@ -216,7 +226,7 @@ class Memory:
                 # at rest: no motion event open, and no velocity or the last detection at the rest pose
                 off = tb.position[:n, :2] - rest[:, :2]
                 still = ~tb.velocity[:n, :2].any(axis=1) | (np.hypot(off[:, 0], off[:, 1]) <= cfg.rest_m)
-                resting = ~tb.moving[:n] & still
+                resting = ~tb.moving[:n] & (tb.departed[:n] == 0) & still  # nor a departure to confirm
                 step[resting] = 0.0
                 base = np.where(resting[:, None], rest, tb.position[:n])
                 # capped: a step beyond the world's extent says nothing more
@@ -267,7 +277,10 @@ class Memory:
             tb.state[missed_idx] = np.where(seen, MISSING, OUT_OF_VIEW)
             if tb.cover_rows:
                 # Containment starts at a track's first miss in view; a contained track has missed before.
-                candidates = missed_idx[seen & (misses == 0) & ~tb.is_cover[missed_idx]].tolist()
+                # Uncertainty-aware, at any miss in view of a track without an edge: the cover it vanished
+                # under may have been missed itself in that frame.
+                first = (misses == 0) if self._paper else (tb.cover[missed_idx] == NO_COVER)
+                candidates = missed_idx[seen & first & ~tb.is_cover[missed_idx]].tolist()
                 if candidates or tb.pending:
                     self._contain(candidates, missed_idx, t, k, events)
         if tb.pending and rows.size:
@@ -303,6 +316,14 @@ class Memory:
         return self.config.tracking == "paper"
 
     @property
+    def _still_m(self) -> float:
+        """Uncertainty-aware: the most two consecutive detections of an object at rest are apart, `rest_m`
+        or, where the detector is noisier, `confirm_sigmas` x `position_sigma_m` (their offset spreads by
+        sqrt(2) x position_sigma_m per axis: 4 sigma keeps about 98 %), the confirmation's gate."""
+        cfg = self.config
+        return max(cfg.rest_m, cfg.confirm_sigmas * cfg.position_sigma_m)
+
+    @property
     def _confirm_hits(self) -> int:
         return 1 if self._paper else self.config.confirm_hits
 
@@ -311,8 +332,9 @@ class Memory:
     ) -> None:
         """Containment edges for the tracks `candidates` that vanished in view in this frame (no cover
         among them): the nearest cover within `containment_m` of each one's last pose. Uncertainty-aware,
-        the covers are the confirmed ones and the tentative ones detected in this frame, and an edge whose
-        cover has not settled (`settled`: its last detection within `rest_m` of the one before) is pending:
+        the candidates are the tracks missed in view without an edge, measured from their rest poses when
+        at rest, the covers are the confirmed ones and the tentative ones detected in this frame, and an
+        edge whose cover has not settled (`settled`: its last detection within `_still_m` of the one before) is pending:
         judged again at every further miss (`missed`), the nearest cover taking it, until its cover
         settles. A final edge is announced once both tracks are confirmed (`_announce_containment`)."""
         tb, radius = self._table, self.config.containment_m
@@ -326,7 +348,12 @@ class Memory:
         covers = [c for c in tb.cover_rows if tb.confirmed[c] or tb.state[c] == VISIBLE]
         waiting = sorted(tb.pending.intersection(missed.tolist()).union(candidates))
         sigma = self.config.position_sigma_m
-        for i, found in zip(waiting, cover_distributions(tb, waiting, radius, covers, sigma), strict=True):
+        # an object at rest is where its rest pose is (the mean of its detections at rest), not where its
+        # last detection, partly hidden by the cover coming down on it, put it
+        rest = tb.rest_sum[waiting, :2] / tb.rest_count[waiting, None]
+        where = np.where(tb.moving[waiting, None], tb.position[waiting, :2], rest)
+        found_all = cover_distributions(tb, waiting, radius, covers, sigma, where)
+        for i, found in zip(waiting, found_all, strict=True):
             if found is not None:
                 tb.cover[i], tb.cover_p[i] = found
                 tb.contained.add(i)
@@ -429,6 +456,9 @@ class Memory:
         misses = tb.misses[idx]
         dt = t - tb.last_seen[idx]
         gap = 0 if self._paper else cfg.velocity_max_misses
+        moved_on = None
+        if not self._paper and not tb.confirmed[idx].all():  # a tentative track's moving hypothesis
+            moved_on = previous + tb.velocity[idx] * np.minimum(dt, cfg.prediction_horizon_s)[:, None]
         velocity = self._velocity(p - previous, dt, (misses <= gap) & (dt > 0))
         if shared is not None and shared.any():
             velocity[shared] = tb.velocity[idx[shared]]
@@ -437,10 +467,10 @@ class Memory:
         tb.last_seen[idx] = t
         confirmed = tb.confirmed[idx]
         if not confirmed.all():
-            confirmed = self._confirm(idx, p, pred, misses, t, frame, events)
+            confirmed = self._confirm(idx, p, pred, misses, t, frame, events, moved_on)
         if not self._paper:
             moved = p[:, :2] - previous[:, :2]
-            tb.settled[idx] = (misses == 0) & (np.hypot(moved[:, 0], moved[:, 1]) < cfg.rest_m)
+            tb.settled[idx] = (misses == 0) & (np.hypot(moved[:, 0], moved[:, 1]) < self._still_m)
         # A track without misses is visible already. A contained track has missed at least once
         # (containment starts at a miss), so `misses > 0` finds every reappearance, which clears the edge.
         back = idx[misses > 0]
@@ -453,7 +483,7 @@ class Memory:
             tb.contained.difference_update(reappeared)
             for i in reappeared:
                 tb.cover_p.pop(i, None)
-        onsets, ends = observe_motion(tb, idx, p, previous, t, self.config)
+        onsets, ends = observe_motion(tb, idx, p, previous, t, cfg, self._confirm_hits)
         if not confirmed.all():  # tentative tracks announce nothing
             hidden = set(idx[~confirmed].tolist())
             reappeared = [i for i in reappeared if i not in hidden]
@@ -475,10 +505,12 @@ class Memory:
         t: float,
         frame: int,
         events: list[MemoryEvent],
+        moved_on: np.ndarray | None = None,
     ) -> np.ndarray:
         """Count the tentative tracks' consistent detections (within `confirm_sigmas` x `position_sigma_m`
         of the prediction, at most `confirm_max_misses` missed frames after the last one, not within that
-        gate of a confirmed track of the label detected in this frame; any other restarts the count);
+        gate of a confirmed track of the label detected in this frame; any other restarts the count, and the
+        track with it: at rest at this detection, with no motion event, as a track at its first detection);
         confirm those that reach `confirm_hits` and announce them (with a motion they are in, and
         containments they hold as covers). Returns which of `idx` are confirmed now."""
         tb, cfg = self._table, self.config
@@ -487,12 +519,18 @@ class Memory:
         off = p[tentative, :2] - pred[tentative, :2]
         gate = cfg.confirm_sigmas * cfg.position_sigma_m
         near = np.hypot(off[:, 0], off[:, 1]) <= gate
+        if moved_on is not None:  # or of its last detection moved on along its velocity
+            off = p[tentative, :2] - moved_on[tentative, :2]
+            near |= np.hypot(off[:, 0], off[:, 1]) <= gate
         consistent = (misses[tentative] <= cfg.confirm_max_misses) & near
         if (~tentative).any():  # a second detection of an object confirmed in this frame is no new object
             twin = p[tentative, None, :2] - p[None, ~tentative, :2]
             same = tb.label_id[rows][:, None] == tb.label_id[idx[~tentative]][None, :]
             consistent &= ~((np.hypot(twin[..., 0], twin[..., 1]) <= gate) & same).any(axis=1)
         tb.run[rows] = np.where(consistent, tb.run[rows] + 1, 1)
+        for i in rows[~consistent].tolist():  # starts again here: at rest, no motion of its own yet
+            tb.motion_events[i] = []
+            tb.start_rest(i)
         now = rows[tb.run[rows] >= self._confirm_hits]
         if now.size:
             tb.confirmed[now] = True
