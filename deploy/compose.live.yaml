@@ -33,8 +33,18 @@ services:
     command: occ4m serve planner ${OCC4M_PLANNER_ARGS:-}
     volumes: *config
 
+  executor:
+    environment:
+      # an executor restarted mid-plan (`docker kill` + `start`) resumes the plan it was following at the step
+      # it was on: the plan state lives on the `executor-state` volume (docs/DESIGN.md, ExecutorStatus; an
+      # empty value turns it off)
+      OCC4M_EXECUTOR_STATE_DIR: ${OCC4M_EXECUTOR_STATE_DIR-/state}
+    volumes:
+      - executor-state:/state
+
   sim:
     command: occ4m serve sim --live --task ${OCC4M_SIM_TASK:-T1} --seed ${OCC4M_SIM_SEED:-0} ${OCC4M_SIM_ARGS:---lockstep}
 
 volumes:
   journal:
+  executor-state:

@@ -309,6 +309,32 @@ def test_a_plan_naming_a_track_the_memory_lacks_fails_that_step_with_the_reason(
         stack.close()
 
 
+def test_an_executor_killed_during_the_place_resumes_its_plan_there_and_the_episode_succeeds(
+    tmp_path: Path, recordings: Path
+) -> None:
+    """SIGKILL of `occ4m serve executor --state-dir` once the place (step 1) is under way, then a new one:
+    it resumes the same plan at step 1 without asking the planner, its commands are all taken (their seq
+    goes on above the robot's last), and the episode succeeds."""
+    stack = Stack(tmp_path, recordings, executor=("--state-dir", str(tmp_path / "state")))
+    try:
+        placing = under_way(stack, 1, 10)
+        proc = stack.procs["executor"]
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        stack.start("executor")
+        resumed = stack.wait_until(
+            lambda: next((r for _, _, r in stack.statuses if r.get("resumed")), None), 120, "no resume"
+        )
+        assert resumed["resumed"] == {"plan_id": placing.plan_id, "step": 1}
+        finish(stack)
+        raw = stack.statuses[-1][2]
+        assert raw["plan_id"] == placing.plan_id and raw["planner_queries"] == 0  # not re-planned
+        assert [s["outcome"] for s in raw["steps"]] == ["before restart", "ok"]
+        assert not (tmp_path / "state" / "executor-plan.json").exists()
+    finally:
+        stack.close()
+
+
 def test_T1_seed_0_succeeds_across_mutual_tls_and_the_access_control(
     tmp_path: Path, recordings: Path
 ) -> None:

@@ -3,13 +3,15 @@ over Zenoh, with no handle on the simulator (docs/DESIGN.md, "The acting loop").
 
     occ4m serve executor [--goal TEXT] [--plan PLAN.json] [--lockstep | --free-running]
                          [--hold-timeout 30] [--camera shoulder] [--chunk 0.8] [--episodes N] [--cue-only]
+                         [--policy motion|pi05 --checkpoint PATH [--device cuda] [--policy-chunks 20]]
 
     subscribes   occ4m/<robot>/sim/episode              EpisodeStatus: waits for phase `acting` (goal from it)
                  occ4m/<robot>/robot/state              RobotState (validated; the newest is kept)
                  occ4m/<robot>/memory/snapshot          the live memory (validated; the newest is kept)
                  occ4m/<robot>/camera/<camera>/frame    only the CameraFrame header is read: time, calibration
                  occ4m/<robot>/@alive/*                 the perception and memory tokens (a hold when gone)
-    queries      occ4m/<robot>/planner/plan             once per episode (unless --plan)
+    queries      occ4m/<robot>/planner/plan             once per episode (unless --plan or resumed)
+                 occ4m/<robot>/memory/history           when no snapshot of the episode's frame came in 2 s
                  occ4m/<robot>/sim/evaluate             at the end, the native criterion (logged, in the status)
     publishes    occ4m/<robot>/robot/command            one RobotCommand per control step, BLOCK
                  occ4m/<robot>/executor/cue             every cue update, BLOCK
@@ -24,6 +26,21 @@ stale: the robot holds its targets; the same step resumes when the inputs are fr
 succeeded) or `failed` (with the reason: a step that failed, a track the memory lacks, a hold longer than
 `--hold-timeout`, no plan). Lockstep follows the robot's announced mode unless `--lockstep` /
 `--free-running` says it. After an episode it waits for the next one (`--episodes N`: exits after N).
+
+`--state-dir DIR` (env OCC4M_EXECUTOR_STATE_DIR; a volume in compose): the plan followed, its id, the step
+under way and the robot's episode (`episode_id`, task, seed) are written atomically to
+DIR/executor-plan.json at the start of every step and removed when the episode ends
+(`occ4m.executor.planstate`). An executor restarted during the same episode resumes that plan at that step
+(re-grounded from the live memory; the planner is not asked again) and its status carries
+`resumed: {plan_id, step}`. A state file that is corrupt, another robot's or another episode's is set aside
+(`.rejected`), counted in the status's `plan_state_errors` by kind and logged, and the episode is planned
+afresh: it never drives the robot.
+
+`--policy pi05 --checkpoint PATH`: pick and place run by a fine-tuned π0.5 checkpoint through lerobot's
+`PI05Policy` (`occ4m.executor.pi05`: the live batch in, one action chunk of `--chunk` s out, `--policy-chunks`
+chunks per skill; the robot must publish the wrist camera too); the other skills, and every skill by
+default (`--policy motion`), are the motion-planning ones. The folder and lerobot are checked when the
+arguments are parsed (one line, exit 2), the weights loaded before the service joins the fabric.
 
 `--cue-only`: today's cue shell without a robot: the active plan step's cue bound against the live memory
 at every camera frame (a replayed recording), planned once with `--goal` at `--plan-at-frame`.
@@ -40,28 +57,36 @@ import argparse
 import importlib
 import json
 import logging
+import os
 import threading
 import time
 import uuid
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import zenoh
 from pydantic import ValidationError
 
 from occ4m import arguments, transport
+from occ4m.executor import pi05
 from occ4m.executor.binding import CHUNK_S, BindingError, CueBinder
 from occ4m.executor.config import ExecutorConfig
 from occ4m.executor.core import Execution, StepResult
+from occ4m.executor.planstate import PlanKeeper, PlanStore, steps_from
 from occ4m.executor.remote import HOLD_TIMEOUT_S, WATCHED, Link, RemoteEyes, RemoteRobot
 from occ4m.executor.robot import RobotError
+from occ4m.executor.skills import Skill
 from occ4m.geometry import Calibration
 from occ4m.schemas import Cue, ExecutorStatus, MemorySnapshot, Plan, PlanStep
 
 log = logging.getLogger("occ4m.executor.service")
 JSON = zenoh.Encoding.APPLICATION_JSON
+ENV_STATE_DIR = "OCC4M_EXECUTOR_STATE_DIR"
+#: how long the executor waits for a live snapshot of the episode's frame before asking memory/history
+SNAPSHOT_GRACE_S = 2.0
 
 
 class ExecutorService:
@@ -297,15 +322,23 @@ class Controller:
         watch: Sequence[str] = WATCHED,
         plan_timeout: float = 60.0,
         memory_timeout: float = 30.0,
+        skills: dict[str, Skill] | None = None,
+        state_dir: Path | None = None,
     ) -> None:
         self.session, self.keys, self.shell = session, keys, shell
+        self.skills = dict(skills or {})  # skills run instead of the registered ones (a learned policy's)
         self.goal, self.fixed_plan, self.lockstep = goal.strip(), plan, lockstep
         self.hold_timeout, self.watch = hold_timeout, tuple(watch)
         self.config = config or ExecutorConfig(camera=shell.camera, chunk_s=shell.chunk_s)
         self.plan_timeout, self.memory_timeout = plan_timeout, memory_timeout
         self.link = Link(session, keys, self.config.camera)
         self.status = StatusBoard(session, keys)
-        self.status.extra = lambda: {"refused": self.link.refused()}
+        self.plans = PlanKeeper(None if state_dir is None else PlanStore(state_dir, keys.robot))
+        self.plans.on_error = self.status.publish
+        self.status.extra = lambda: {
+            "refused": self.link.refused(),
+            **({"plan_state_errors": dict(self.plans.errors)} if self.plans.errors else {}),
+        }
         self.runs: list[EpisodeRun] = []
         self.stop = threading.Event()
         self._seq = 0  # RobotCommand seq, increasing over every episode of this process
@@ -346,6 +379,7 @@ class Controller:
             commands=0,
             holds=0,
             planner_queries=0,
+            resumed=None,
         )
         try:
             self._drive(episode, run)
@@ -355,6 +389,7 @@ class Controller:
         except Exception as exc:  # a bug fails the episode, never leaves the robot moving unobserved
             log.exception("the executor failed")
             run.state, run.reason = "failed", f"{type(exc).__name__}: {exc}"
+        self.plans.episode_over()  # its plan is never resumed
         run.wall_s = round(time.monotonic() - wall0, 3)
         self.status.update(
             state=run.state,
@@ -389,14 +424,29 @@ class Controller:
         # the memory has folded the observation phase in (lockstep: the robot waited for it already)
         last = episode.get("frame")
         want = int(last) if isinstance(last, int) else -1
-        if not link.wait(
-            lambda: link.snapshot is not None and link.snapshot_frame >= want, self.memory_timeout
-        ):
+
+        def fed() -> bool:
+            return link.snapshot is not None and link.snapshot_frame >= want
+
+        grace = min(SNAPSHOT_GRACE_S, self.memory_timeout)
+        # joined mid-episode (a restart): in lockstep no new snapshot comes until this executor commands
+        fetched = link.wait(fed, grace) or (link.fetch_snapshot() and fed())
+        if not fetched and not link.wait(fed, self.memory_timeout - grace):
             raise RuntimeError(
                 f"no memory/snapshot of frame {want} (the end of the observation phase) within "
                 f"{self.memory_timeout:g} s: is the memory service fed by perception?"
             )
-        if self.fixed_plan is not None:
+        resumed = self.plans.resumable(episode, self.fixed_plan)
+        start = 0 if resumed is None else resumed.step
+        if resumed is not None:
+            plan, plan_id = resumed.plan, resumed.plan_id
+            log.warning(
+                "resumed plan %s at step %d after a restart (the planner is not asked)", plan_id, start
+            )
+            status.update(resumed={"plan_id": plan_id, "step": start})
+            run.steps += [{"index": i, "skill": plan.steps[i].skill, "outcome": "before restart", "ok": True}
+                          for i in range(start)]  # fmt: skip
+        elif self.fixed_plan is not None:
             plan = self.fixed_plan
         else:
             goal = self.goal or str(episode.get("goal") or "")
@@ -404,7 +454,8 @@ class Controller:
                 raise RuntimeError("no goal: neither --goal nor the episode's EpisodeStatus gives one")
             plan = self.shell.request_plan(goal, timeout=self.plan_timeout)
         run.plan = plan
-        plan_id = uuid.uuid4().hex[:12]
+        if resumed is None:
+            plan_id = uuid.uuid4().hex[:12]
         status.update(plan=plan, plan_id=plan_id, planner_queries=self.shell.counts["plan_requests"])
         log.info("plan %s: %s", plan_id, [s.skill for s in plan.steps])
         robot = RemoteRobot(
@@ -418,10 +469,12 @@ class Controller:
         )
         try:
             execution = Execution(robot, RemoteEyes(link, self.config.camera), plan, self.config)
+            execution.skills.update(self.skills)
             current: dict[str, Any] = {"step": None}
 
             def on_start(index: int, step: PlanStep) -> None:
                 current["step"] = index
+                self.plans.persist(self.keys.robot, episode, plan_id, plan, index, execution.ledger.held)
                 status.update(state="running", step=index, reason=None)
 
             def on_end(result: StepResult) -> None:
@@ -438,7 +491,12 @@ class Controller:
             execution.on_step_end.append(on_end)
             robot.on_hold.append(on_hold)
             robot.on_resume.append(on_resume)
-            for cue in execution.run():
+            if resumed is not None:
+                robot.rejoin()  # a camera frame before the step's first look
+                # the gripper as last commanded: a held cube's fingers stand wider than the guess from the
+                # finger width that the loop starts with (open), and the cube would be let go
+                execution.gripper_cmd = float(robot.current.gripper)
+            for cue in steps_from(execution, start, None if resumed is None else resumed.held):
                 self.shell.publish(cue)
                 run.cues += 1
         finally:
@@ -522,6 +580,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument(
         "--episodes", type=arguments.positive_int, default=None, help="exit after this many episodes"
     )
+    parser.add_argument(
+        "--state-dir",
+        type=arguments.output_dir,
+        default=os.environ.get(ENV_STATE_DIR) or None,
+        help=f"persist the plan and the step under way here: a restart mid-plan resumes it (env {ENV_STATE_DIR})",
+    )
     parser.add_argument("--cue-only", action="store_true", help="no robot: publish cues only (a replay)")
     parser.add_argument(
         "--plan-at-frame",
@@ -533,8 +597,62 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument(
         "--chunk", type=arguments.positive_float, default=CHUNK_S, help="re-grounding period, s (paper: 0.8)"
     )
+    parser.add_argument(
+        "--policy",
+        choices=POLICIES,
+        default="motion",
+        help="who runs pick and place: motion planning (default) or a fine-tuned π0.5 checkpoint",
+    )
+    parser.add_argument(
+        "--checkpoint", type=Path, help="--policy pi05: the lerobot checkpoint folder (…/pretrained_model)"
+    )
+    parser.add_argument("--device", default="cuda", help="--policy pi05: the torch device (default cuda)")
+    parser.add_argument(
+        "--policy-chunks",
+        type=arguments.positive_int,
+        default=pi05.MAX_CHUNKS,
+        help=f"--policy pi05: action chunks per skill (default {pi05.MAX_CHUNKS})",
+    )
     transport.add_arguments(parser)
-    return parser.parse_args(list(argv))
+    args = parser.parse_args(list(argv))
+    _check_policy(parser, args)
+    return args
+
+
+POLICIES = ("motion", "pi05")
+
+
+def _check_policy(parser: arguments.ArgumentParser, args: argparse.Namespace) -> None:
+    """`--policy pi05` needs a π0.5 checkpoint folder and an importable lerobot; `--checkpoint` nothing else."""
+    if args.policy != "pi05":
+        if args.checkpoint is not None:
+            parser.fail("--checkpoint", f"is for --policy pi05 (the policy is {args.policy})")
+        return
+    if args.checkpoint is None:
+        parser.fail(
+            "--checkpoint", "--policy pi05 needs a checkpoint folder (lerobot-train's …/pretrained_model)"
+        )
+    if args.cue_only:
+        parser.fail("--policy", "pi05 drives the robot; --cue-only runs no skill")
+    try:
+        pi05.check_checkpoint(args.checkpoint)
+    except pi05.CheckpointError as exc:
+        parser.fail("--checkpoint", str(exc))
+    try:
+        pi05.import_pi05()
+    except ImportError as exc:
+        parser.fail("--policy", f"pi05: {' '.join(str(exc).split())}")
+
+
+def _learned_skills(args: argparse.Namespace) -> dict[str, Skill] | None:
+    """The π0.5 checkpoint's pick and place (`--policy pi05`); None when it cannot be loaded (logged)."""
+    try:
+        runner = pi05.Pi05Runner.load(args.checkpoint, device=args.device)
+    except (pi05.CheckpointError, ImportError, OSError, RuntimeError, ValueError) as exc:
+        log.error("cannot load the π0.5 checkpoint %s: %s", args.checkpoint, exc)
+        return None
+    log.info("π0.5 checkpoint %s on %s runs %s", args.checkpoint, args.device, ", ".join(pi05.LEARNED_SKILLS))
+    return {s: pi05.learned_skill(s, runner.predict, args.policy_chunks) for s in pi05.LEARNED_SKILLS}
 
 
 def main(argv: Sequence[str]) -> int:
@@ -546,6 +664,11 @@ def main(argv: Sequence[str]) -> int:
             plan = Plan.model_validate_json(args.plan.read_bytes())
         except (OSError, ValidationError) as exc:
             log.error("cannot use plan %s: %s", args.plan, exc)
+            return 2
+    skills: dict[str, Skill] | None = {}
+    if args.policy == "pi05":
+        skills = _learned_skills(args)
+        if skills is None:
             return 2
     joined = transport.join(args, log)
     if joined is None:
@@ -563,6 +686,8 @@ def main(argv: Sequence[str]) -> int:
         lockstep=args.lockstep,
         hold_timeout=args.hold_timeout,
         watch=[w for w in args.watch.split(",") if w],
+        skills=skills,
+        state_dir=args.state_dir,
     )
     stop = threading.Event()
     # the arm planner's mplib (seconds to import) loads while the robot starts, not after the plan arrives
