@@ -64,6 +64,7 @@ class ExecutorConfig:
     joint_acc_limit: float | tuple[float, ...] = 0.9  # rad/s^2
     # touch, press, push (occ4m.executor.skills): the fixed-base arm's contact skills
     touch_clear_m: float = 0.005  # a touch holds the TCP this far above the object's top
+    touch_hover_m: float = 0.05  # a touch from a low hand comes down onto the object from this much higher
     still_steps: int = 2  # touch and press end holding the arm still this many control steps
     still_rad_s: float = 0.05  # ... each with every arm joint slower than this
     press_above_m: float = 0.03  # a press brings the TCP this far above the button's centre point

@@ -1,7 +1,8 @@
 """touch: the TCP brought onto the cued object's top, `touch_clear_m` above it, fingers open and pointing
 down, and the arm held still there (MIKASA-Robo's criterion: the TCP within a few centimetres of the cube's
-top face with the arm at rest). One arm path from where the arm is, around the memory's other objects (the
-hand stays above the target's top all the way: it cannot knock it); the track is followed on the way, and
+top face with the arm at rest). One arm path from where the arm is, around the memory's other objects; a
+hand lower than `touch_hover_m` above the target's top (at the object touched before) first rises straight
+up, goes over the target and comes down onto it (the open fingers sweep through no object); the track is followed on the way, and
 once more after it where the hand ended farther than `replan_tol_m` from where the object is seen then. No
 base motion: it runs on a fixed-base arm. The target must be within the arm's reach (else cause target)."""
 
@@ -45,6 +46,14 @@ def touch(ex: Execution) -> Generator[Cue, None, bool]:
     def on_top(p: FloatArray) -> FloatArray:
         return top_down_grasp(p + [0.0, 0.0, up], yaw)
 
+    hover = up + cfg.touch_hover_m
+    if float(ex.tcp()[2]) < float(ex.target_point()[2]) + hover - 0.01:
+        # the hand low (at the object touched before): straight up, over the target, then down onto it, so
+        # that the open fingers sweep through no object on the way
+        tcp = ex.tcp()
+        lift = np.array([tcp[0], tcp[1], float(ex.target_point()[2]) + hover])
+        yield from reach(ex, lambda _: top_down_grasp(lift, yaw), track=False, settle=0)
+        yield from reach(ex, lambda p: top_down_grasp(p + [0.0, 0.0, hover], yaw), settle=0)
     yield from reach(ex, on_top, settle=0)
     still = yield from hold_still(ex)
     # the memory's place of the object sharpens as the hand comes (the first views of a cube that just
