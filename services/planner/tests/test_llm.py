@@ -220,3 +220,37 @@ def test_unknown_backend(scenes: Any) -> None:
         PlanningError, match="unknown planner backend 'claude'; registered: gemini, openai, rules"
     ):
         plan(GOAL, snapshot, "claude")
+
+
+def test_a_push_and_its_destination_come_through_the_prompt_and_are_checked_like_targets(
+    scenes: Any, model_server: Any, bodies: Any, steps_of: Any
+) -> None:
+    snapshot, want = scenes.t1()
+    cube, place = want[0]["target"], want[1]["target"]
+    assert "push" in SYSTEM_PROMPT and '"to"' in SYSTEM_PROMPT
+    # a model that names both target keys, one null, and a null "to" on a touch
+    steps = [
+        {"skill": "push", "target": {**cube, "point": None}, "to": {"track_id": None, **place}},
+        {"skill": "touch", "target": cube, "to": None},
+    ]
+    model_server.answer(bodies.openai(answer_text(steps)))
+    result = plan(GOAL, snapshot, "openai", config=openai_config(model_server))
+    assert [s.skill for s in result.steps] == ["push", "touch"]
+    assert result.steps[0].to is not None and result.steps[0].to.point == place["point"]
+    assert result.steps[1].to is None
+    schema = model_server.requests[0].body["response_format"]["json_schema"]["schema"]
+    assert schema["properties"]["steps"]["items"]["properties"]["to"]["properties"].keys() == {
+        "track_id",
+        "point",
+    }
+    # a destination the memory did not give is refused like any target
+    model_server.answer(
+        bodies.openai(answer_text([{"skill": "push", "target": cube, "to": {"point": [0.3, 0.3, 0.0]}}]))
+    )
+    with pytest.raises(PlanningError, match=r"step 0 \(push\) point .* not a coordinate from memory"):
+        plan(GOAL, snapshot, "openai", config=openai_config(model_server))
+    model_server.answer(
+        bodies.openai(answer_text([{"skill": "push", "target": cube, "to": {"track_id": "obj-99"}}]))
+    )
+    with pytest.raises(PlanningError, match="names track 'obj-99', not in memory"):
+        plan(GOAL, snapshot, "openai", config=openai_config(model_server))

@@ -15,7 +15,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from occ4m.planner.errors import BackendError, PlanningError
-from occ4m.schemas import SKILLS, MemorySnapshot, Plan
+from occ4m.schemas import SKILLS, MemorySnapshot, Plan, Target
 
 SYSTEM_PROMPT = """\
 You are the task planner of a mobile manipulation robot. You are called once per episode.
@@ -31,15 +31,24 @@ Named places (fixed task geometry such as tables or bins) may be given as name -
 
 Select the object identities relevant to the goal and copy coordinates that are already present in the
 memory or the places. Never estimate, average, offset or compute metric geometry yourself.
-Return an ordered plan over the skills navigate, pick, place, drop, reset. Each step other than reset has a
-target, exactly one of:
+Return an ordered plan over the skills navigate, pick, place, drop, reset, touch, press, push. Each step
+other than reset has a target, exactly one of:
 - {"track_id": "<id>"} to act on an object: the executor follows that object's live track;
 - {"point": [x, y, z]} for a fixed historical place, copied exactly from the memory or the places.
 Pick objects by track_id. Place at points. Use navigate only to drive the base to another table.
+touch contacts an object's top and holds still; press pushes a button down; push slides an object along the
+table to the step's "to" (a target of the same two kinds; only a push has one).
 Answer with JSON only: {"steps": [{"skill": ..., "target": {...}}, ...]}."""
 
 #: The Plan schema as a model's structured-output schema (no $refs: Gemini and OpenAI-compatible servers
 #: accept it alike). The answer is validated against `occ4m.schemas.Plan` afterwards in any case.
+_TARGET_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        "track_id": {"type": "string"},
+        "point": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+    },
+}
 PLAN_RESPONSE_SCHEMA: dict[str, Any] = {
     "type": "object",
     "properties": {
@@ -50,18 +59,8 @@ PLAN_RESPONSE_SCHEMA: dict[str, Any] = {
                 "type": "object",
                 "properties": {
                     "skill": {"type": "string", "enum": list(SKILLS)},
-                    "target": {
-                        "type": "object",
-                        "properties": {
-                            "track_id": {"type": "string"},
-                            "point": {
-                                "type": "array",
-                                "items": {"type": "number"},
-                                "minItems": 3,
-                                "maxItems": 3,
-                            },
-                        },
-                    },
+                    "target": _TARGET_SCHEMA,
+                    "to": _TARGET_SCHEMA,
                 },
                 "required": ["skill"],
             },
@@ -111,11 +110,14 @@ def validate_plan(
     if not data.get("steps"):
         raise BackendError(f"{who} answered an empty plan")
     for step in data["steps"]:  # models often emit both target keys, one of them null
-        target = step.get("target") if isinstance(step, dict) else None
-        if isinstance(target, dict):
-            step["target"] = {k: v for k, v in target.items() if v is not None}
+        for key in ("target", "to"):
+            target = step.get(key) if isinstance(step, dict) else None
+            if isinstance(target, dict):
+                step[key] = {k: v for k, v in target.items() if v is not None}
         if isinstance(step, dict) and step.get("target") == {} and step.get("skill") == "reset":
             step["target"] = None
+        if isinstance(step, dict) and step.get("skill") != "push" and step.get("to") in ({}, None):
+            step.pop("to", None)
     try:
         plan = Plan.model_validate(data)
     except ValidationError as exc:
@@ -124,18 +126,28 @@ def validate_plan(
     known = snapshot.by_id()
     coords = list(_coordinates(snapshot, places))
     for i, step in enumerate(plan.steps):
-        target = step.target
-        if target is None:
-            continue
-        if target.track_id is not None and target.track_id not in known:
-            raise PlanningError(
-                f"{who}: step {i} ({step.skill}) names track {target.track_id!r}, not in memory"
-            )
-        if target.point is not None and copy_tolerance_m is not None:
-            p = target.point
-            if not any(math.dist(p, c) <= copy_tolerance_m for c in coords):
-                raise PlanningError(
-                    f"{who}: step {i} ({step.skill}) point {p} is not a coordinate from memory or the places "
-                    f"(within {copy_tolerance_m} m): the planner must copy coordinates, not estimate them"
-                )
+        for target in (step.target, step.to):
+            if target is not None:
+                _check_target(target, i, step.skill, known, coords, who, copy_tolerance_m)
     return plan.model_copy(update={"goal": goal, "backend": who})
+
+
+def _check_target(
+    target: Target,
+    i: int,
+    skill: str,
+    known: Mapping[str, Any],
+    coords: list[list[float]],
+    who: str,
+    copy_tolerance_m: float | None,
+) -> None:
+    """A PlanningError where a step's target names a track the memory lacks or a point it did not copy."""
+    if target.track_id is not None and target.track_id not in known:
+        raise PlanningError(f"{who}: step {i} ({skill}) names track {target.track_id!r}, not in memory")
+    if target.point is not None and copy_tolerance_m is not None:
+        p = target.point
+        if not any(math.dist(p, c) <= copy_tolerance_m for c in coords):
+            raise PlanningError(
+                f"{who}: step {i} ({skill}) point {p} is not a coordinate from memory or the places "
+                f"(within {copy_tolerance_m} m): the planner must copy coordinates, not estimate them"
+            )
