@@ -181,12 +181,38 @@ def check_checkpoint(path: Path) -> Path:
         raise CheckpointError(f"{config}: not a lerobot policy config ({exc})") from None
     if kind != "pi05":
         raise CheckpointError(f"{config}: policy type {kind!r}, not 'pi05'")
-    if not (path / "model.safetensors").is_file() and not (path / "adapter_config.json").is_file():
+    if (path / "adapter_config.json").is_file():
+        lora_base(path)
+    elif not (path / "model.safetensors").is_file():
         raise CheckpointError(f"{path}: no model.safetensors (nor a LoRA adapter_config.json)")
     for name in ("policy_preprocessor.json", "policy_postprocessor.json"):
         if not (path / name).is_file():
             raise CheckpointError(f"{path}: no {name} (lerobot-train saves it beside the weights)")
     return path
+
+
+def lora_base(path: Path) -> str:
+    """The base policy a LoRA checkpoint folder (`lerobot-train --peft.*`) was trained on: its
+    adapter_config.json's `base_model_name_or_path`, a hub id or a local folder, which must then hold the
+    base's weights; CheckpointError where the adapter's weights or its base are missing."""
+    adapter = path / "adapter_config.json"
+    try:
+        base = json.loads(adapter.read_text()).get("base_model_name_or_path")
+    except (OSError, ValueError, AttributeError) as exc:
+        raise CheckpointError(f"{adapter}: not a peft adapter config ({exc})") from None
+    if not isinstance(base, str) or not base:
+        raise CheckpointError(
+            f"{adapter}: no base_model_name_or_path (the policy the adapter was trained on)"
+        )
+    if not any((path / f"adapter_model.{ext}").is_file() for ext in ("safetensors", "bin")):
+        raise CheckpointError(f"{path}: a LoRA adapter_config.json without its adapter_model.safetensors")
+    local = Path(base).expanduser()
+    if (local.is_absolute() or local.exists()) and not (local / "model.safetensors").is_file():
+        raise CheckpointError(
+            f"{adapter}: its base policy {base!r} is not a checkpoint folder with model.safetensors here "
+            "(copy the base there, or point base_model_name_or_path at it)"
+        )
+    return base
 
 
 def import_pi05() -> Any:
@@ -237,7 +263,7 @@ class Pi05Runner:
 
             config = PreTrainedConfig.from_pretrained(str(path))
             peft_config = PeftConfig.from_pretrained(str(path))
-            base = modeling.PI05Policy.from_pretrained(peft_config.base_model_name_or_path, config=config)
+            base = modeling.PI05Policy.from_pretrained(lora_base(path), config=config)
             policy = PeftModel.from_pretrained(base, str(path), config=peft_config)
         else:
             policy = modeling.PI05Policy.from_pretrained(str(path))
