@@ -163,11 +163,7 @@ class ObjectRecord(BaseModel):
 
     id: str = Field(min_length=1, max_length=64)
     label: Label
-    position: Vec3 = Field(
-        description="where the object was last observed: the last independently detected pose, or, "
-        "uncertainty-aware, a resting object's rest estimate (the mean of its detections at rest); "
-        "inference from other tracks never overwrites it"
-    )
+    position: Vec3 = Field(description="last independently detected pose; inference never overwrites it")
     state: TrackState
     first_seen: Time
     last_seen: Time
@@ -179,12 +175,6 @@ class ObjectRecord(BaseModel):
         default=None,
         exclude_if=lambda yaw: yaw is None,
         description="heading (world z, radians) of the last detection that measured one; omitted where none has",
-    )
-    detected_position: Vec3 | None = Field(
-        default=None,
-        exclude_if=lambda p: p is None,
-        description="uncertainty-aware: the last independently detected pose (position is then the rest "
-        "estimate of a resting object, else this); omitted under the paper's rule, where position is it",
     )
     covariance: Covariance2 | None = Field(
         default=None,

@@ -254,8 +254,7 @@ def test_a_tentative_track_restarts_at_rest_where_an_inconsistent_detection_put_
     for frame in frames_of(stream, scenes):
         memory.step(frame)
     (marker,) = memory.snapshot().objects
-    assert marker.motion_events == [] and marker.detected_position[:2] == [-0.108, -0.025]
-    assert marker.position[:2] == pytest.approx([-0.104, -0.027], abs=0.002)  # the rest pose of the last two
+    assert marker.motion_events == [] and marker.position[:2] == [-0.108, -0.025]
 
 
 def test_a_tentative_track_moving_faster_than_the_gate_is_confirmed_along_its_velocity(stream):
@@ -569,54 +568,3 @@ def test_a_motion_onset_is_confirmed_by_a_second_departed_detection_and_starts_a
     assert onsets == [(6, "motion_onset")]
     (event,) = memory.snapshot().objects[0].motion_events
     assert event.start == 0.4 and event.pre_motion_position == [0.0, 0.0, 0.02]
-
-
-# -- where a track is reported ---------------------------------------------------------------------------------
-
-
-def test_a_resting_object_is_reported_at_the_mean_of_its_detections_at_rest_its_last_one_beside(stream):
-    # Jittered detections of a cube at rest about x = 0: its position is their mean, its last detection is
-    # detected_position. One 3 cm off (beyond rest_m, within the noise gate of confirm_sigmas x
-    # position_sigma_m = 4 cm) joins the mean; one 4.5 cm off (beyond that gate, within the 5 cm onset)
-    # is reported where it is, and a detection back at rest restores the mean, no motion event opened.
-    xs = [0.004, -0.004, 0.006, -0.006]
-    scenes: list[Scene] = [[("red cube", (x, 0.0))] for x in xs]
-    (cube,) = fold(frames_of(stream, scenes)).objects
-    assert cube.position == pytest.approx([0.0, 0.0, 0.02]) and cube.detected_position == [-0.006, 0.0, 0.02]
-    (cube,) = fold(frames_of(stream, [*scenes, [("red cube", (0.03, 0.0))]])).objects
-    assert cube.position == pytest.approx([0.006, 0.0, 0.02]) and cube.detected_position == [0.03, 0.0, 0.02]
-    (cube,) = fold(frames_of(stream, [*scenes, [("red cube", (0.045, 0.0))]])).objects
-    assert cube.position == cube.detected_position == [0.045, 0.0, 0.02]
-    (cube,) = fold(
-        frames_of(stream, [*scenes, [("red cube", (0.045, 0.0))], [("red cube", (0.0, 0.0))]])
-    ).objects
-    assert cube.position == pytest.approx([0.0, 0.0, 0.02]) and cube.motion_events == []
-    memory = Memory(PAPER)  # the paper's rule: the last detection, and no second field
-    for frame in frames_of(stream, scenes):
-        memory.step(frame)
-    assert memory.snapshot().objects[0].position == [-0.006, 0.0, 0.02]
-    assert "detected_position" not in json.loads(memory.snapshot_json())["objects"][0]
-
-
-def test_a_cube_carried_under_a_cover_and_seen_elsewhere_is_reported_where_it_is_seen_in_that_frame(stream):
-    # A cube at rest at the origin is covered, the cover slides 20 cm carrying it, and it is seen again
-    # there: in that very frame its position is that detection, not its old rest pose (the onset it
-    # starts is confirmed at its next detection, from the origin).
-    cube, cover = "red cube", COVER
-    scenes: list[Scene] = [[(cube, (0.0, 0.0))]] * 4 + [[(cover, (0.0, 0.0))]] * 4
-    scenes += [[(cover, (0.02 * k, 0.0))] for k in range(1, 11)] + [[(cover, (0.2, 0.0))]] * 4
-    memory = Memory()
-    for frame in frames_of(stream, scenes):
-        memory.step(frame)
-    (red,) = [o for o in memory.snapshot().objects if o.label == cube]
-    assert red.contained_in is not None and red.position == pytest.approx([0.0, 0.0, 0.02])
-    seen_again = frames_of(stream, [[(cube, (0.2, 0.0)), (cover, (0.2, 0.0))]] * 2)
-    memory.step(seen_again[0])
-    (red,) = [o for o in memory.snapshot().objects if o.label == cube]
-    assert red.contained_in is None and red.position == red.detected_position == [0.2, 0.0, 0.02]
-    assert red.motion_events == []
-    memory.step(seen_again[1])
-    (red,) = [o for o in memory.snapshot().objects if o.label == cube]
-    assert red.position == [0.2, 0.0, 0.02] and [e.pre_motion_position for e in red.motion_events] == [
-        [0.0, 0.0, 0.02]
-    ]

@@ -33,7 +33,7 @@ def test_two_same_label_objects_crossing_paths_keep_their_ids(stream, tracking):
         a = (round(-0.20 + 0.03 * k, 6), 0.00, 0.02)
         b = (round(0.20 - 0.03 * k, 6), 0.01, 0.02)
         memory.update(stream.frame(("red cube", a), ("red cube", b)))
-        snap = {tuple((o.detected_position or o.position)[:2]): o.id for o in tracks(memory)}
+        snap = {tuple(o.position[:2]): o.id for o in tracks(memory)}
         ids_left.add(snap[a[:2]])
         ids_right.add(snap[b[:2]])
     assert len(ids_left) == 1 and len(ids_right) == 1 and ids_left != ids_right
@@ -207,8 +207,7 @@ def test_image_plane_mode_tracks_normalised_pixels_for_a_fixed_camera(stream):
         )
         memory.update(f)
     (cube,) = memory.snapshot().objects
-    assert cube.detected_position == pytest.approx([120 / 224, 0.25, 0.0])
-    assert cube.position == pytest.approx([116 / 224, 0.25, 0.0])  # at rest: its detections' mean
+    assert cube.position == pytest.approx([120 / 224, 0.25, 0.0])
     no_pixel = DetectionFrame(
         t=1.0, frame=9, camera=stream.camera, detections=[{"label": "red cube", "position": [0, 0, 0]}]
     )

@@ -23,7 +23,6 @@ def observe_motion(
     t: float,
     config: MemoryConfig,
     onset_hits: int = 1,
-    report_m: float | None = None,
 ) -> tuple[list[int], list[int]]:
     """Fold new detections `p` of tracks `idx` (already stored as their positions) into their motion history.
 
@@ -34,10 +33,7 @@ def observe_motion(
     > 1 an onset needs that many detections in a row beyond `motion_onset_m` (a miss between them pauses the
     row, a detection within it restarts it): one outlying detection (a false positive taken in a missed
     frame, a jitter's tail) moves no object. The event then starts at the first of them, from the rest pose
-    it left. With `report_m` (uncertainty-aware), a resting track's reported place (`report_sum` /
-    `report_count`) averages, apart from the rest pose, its detections within `report_m` of it: the
-    detector's noise, wider than `rest_m`, which stays the tight window that keeps an onset's first
-    detections out of `pre_motion_position`. Returns (onsets, ends) as track indices.
+    it left. Returns (onsets, ends) as track indices.
     """
     moving = table.moving[idx]
     any_moving = bool(moving.any())
@@ -51,13 +47,6 @@ def observe_motion(
         settle &= ~moving
     table.rest_sum[idx] = np.where(settle[:, None], rest_sum + p, rest_sum)
     table.rest_count[idx] = rest_count + settle
-    if report_m is not None:
-        report_sum, report_count = table.report_sum[idx], table.report_count[idx]
-        near = _norm(p - report_sum / report_count[:, None]) <= report_m
-        if any_moving:
-            near &= ~moving
-        table.report_sum[idx] = np.where(near[:, None], report_sum + p, report_sum)
-        table.report_count[idx] = report_count + near
     start = None
     departed = table.departed[idx] if onset_hits > 1 else None
     if departed is not None and (onset.any() or departed.any()):  # a departure to count or to forget

@@ -56,9 +56,6 @@ class TrackTable:
         self.is_cover = grow(get("is_cover"), (capacity,), np.bool_, False)
         self.rest_sum = grow(get("rest_sum"), (capacity, 3), np.float64)
         self.rest_count = grow(get("rest_count"), (capacity,), np.int64)
-        # uncertainty-aware: the detections a resting track is reported at the mean of (`observe_motion`)
-        self.report_sum = grow(get("report_sum"), (capacity, 3), np.float64)
-        self.report_count = grow(get("report_count"), (capacity,), np.int64)
         self.moving = grow(get("moving"), (capacity,), np.bool_, False)
         self.still = grow(get("still"), (capacity,), np.int64)
         # uncertainty-aware: a resting track's detections in a row beyond the motion onset, since when, and the
@@ -109,8 +106,6 @@ class TrackTable:
     def start_rest(self, i: int) -> None:
         self.rest_sum[i] = self.position[i]
         self.rest_count[i] = 1
-        self.report_sum[i] = self.position[i]
-        self.report_count[i] = 1
         self.moving[i] = False
         self.still[i] = 0
         self.departed[i] = 0

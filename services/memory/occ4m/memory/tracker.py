@@ -59,9 +59,7 @@ to chance where identical objects meet (docs/memory.md has the T4 cases behind e
   `process_noise_m2_per_s` per second unseen; a contained object's, its covers' mixture), and a contained
   one its `containment`, a probability per candidate cover, made at the edge from the covers' distances
   and carried along every ambiguous assignment of cover tracks (`_mix_containment`); `contained_in` is the
-  most probable (docs/memory.md, "Uncertainty per track");
-- a resting track's `position` is its rest estimate, the mean of its detections at rest within the noise
-  gate, and `detected_position` its last detection (`_reported`).
+  most probable (docs/memory.md, "Uncertainty per track").
 """
 
 from __future__ import annotations
@@ -147,12 +145,6 @@ class Memory:
         any, under `tentative`."""
         tb, n = self._table, self._table.n
         position = np.round(tb.position[:n], 6).tolist()
-        detected = None
-        if (
-            not self._paper and n
-        ):  # a resting object is reported at its rest estimate, its last detection beside
-            detected = position
-            position = np.round(self._reported(), 6).tolist()
         first, last = tb.first_seen[:n].tolist(), tb.last_seen[:n].tolist()
         misses, state, cover = tb.misses[:n].tolist(), tb.state[:n].tolist(), tb.cover[:n].tolist()
         objects: list[dict[str, Any]] = []
@@ -185,8 +177,6 @@ class Memory:
             }
             if yaw[i] == yaw[i]:  # measured (not NaN); omitted otherwise
                 record["yaw"] = yaw[i]
-            if detected is not None:
-                record["detected_position"] = detected[i]
             if var is not None:
                 if c != NO_COVER and i in tb.cover_p:
                     record["covariance"], record["containment"] = self._containment(i, c, var)
@@ -324,23 +314,6 @@ class Memory:
     @property
     def _paper(self) -> bool:
         return self.config.tracking == "paper"
-
-    def _reported(self) -> np.ndarray:
-        """Uncertainty-aware: where each track is reported (`position`). A track at rest (no motion event
-        open, no onset to confirm, its last detection within `_still_m` of its rest estimate) is at its rest
-        estimate: the mean of its detections since it came to rest within `_still_m` (the detector's noise
-        gate) of that mean (`report_sum` / `report_count`, `observe_motion`). The mean is the least-squares
-        estimate of a fixed point under the detector's zero-mean noise, its error falling as 1/sqrt(n)
-        where the last detection keeps the whole noise; the gate keeps a false positive taken in a missed
-        frame out of it, as a median would, without a median's buffer per track. Any other track is at its
-        last detection, in that very frame: a detection beyond the gate (an object carried, or seen again
-        elsewhere after a cover moved it) ends the rest estimate's use at once."""
-        tb, n = self._table, self._table.n
-        rest = tb.report_sum[:n] / tb.report_count[:n, None]
-        off = tb.position[:n, :2] - rest[:, :2]
-        resting = ~tb.moving[:n] & (tb.departed[:n] == 0) & (np.hypot(off[:, 0], off[:, 1]) <= self._still_m)
-        reported: np.ndarray = np.where(resting[:, None], rest, tb.position[:n])
-        return reported
 
     @property
     def _still_m(self) -> float:
@@ -510,9 +483,7 @@ class Memory:
             tb.contained.difference_update(reappeared)
             for i in reappeared:
                 tb.cover_p.pop(i, None)
-        onsets, ends = observe_motion(
-            tb, idx, p, previous, t, cfg, self._confirm_hits, None if self._paper else self._still_m
-        )
+        onsets, ends = observe_motion(tb, idx, p, previous, t, cfg, self._confirm_hits)
         if not confirmed.all():  # tentative tracks announce nothing
             hidden = set(idx[~confirmed].tolist())
             reappeared = [i for i in reappeared if i not in hidden]
