@@ -19,11 +19,11 @@ Examples
 >>> for k, x in enumerate([0.0, 0.0, 0.0, 0.05, 0.1, 0.15, 0.15, 0.15, 0.15]):  # a cube pushed 15 cm
 ...     events = memory.step(DetectionFrame(t=0.1 * k, frame=k, camera=camera,
 ...                          detections=[{"label": "red cube", "position": [x, 0.0, 0.02]}]))
->>> [(e.kind, e.t) for e in memory.events_since(0)]  # the track is confirmed by its second detection
-[('track_created', 0.1), ('motion_onset', 0.4), ('motion_end', 0.8)]
+>>> [(e.kind, e.t) for e in memory.events_since(0)]  # a track, and an onset, confirmed by a second detection
+[('track_created', 0.1), ('motion_onset', 0.5), ('motion_end', 0.8)]
 >>> cube = memory.snapshot().objects[0]
->>> cube.id, cube.position, cube.motion_events[0].pre_motion_position
-('obj-0', [0.15, 0.0, 0.02], [0.0, 0.0, 0.02])
+>>> cube.id, cube.position, cube.motion_events[0].pre_motion_position, cube.motion_events[0].start
+('obj-0', [0.15, 0.0, 0.02], [0.0, 0.0, 0.02], 0.4)
 """
 
 from occ4m.memory.journal import Journal, JournalError
