@@ -10,6 +10,7 @@ import shutil
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -189,7 +190,10 @@ def test_only_the_executor_asks_the_planner(secure):
     planner, executor, perception = client("planner"), client("executor"), client("perception")
     try:
         queryable = planner.declare_queryable(K.plan, lambda q: q.reply(K.plan, b'{"steps": []}'))
-        answers = [r.ok.payload.to_bytes() for r in executor.get(K.plan, timeout=10) if r.ok is not None]
+        # the declaration reaches the router asynchronously (a loaded machine: seconds): ask until answered
+        deadline, answers = time.monotonic() + 30, []
+        while not answers and time.monotonic() < deadline:
+            answers = [r.ok.payload.to_bytes() for r in executor.get(K.plan, timeout=2) if r.ok is not None]
         assert answers == [b'{"steps": []}']
         # perception's query is refused at the router: no reply, however long it waits
         assert [r for r in perception.get(K.plan, timeout=2) if r.ok is not None] == []
