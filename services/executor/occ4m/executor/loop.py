@@ -175,3 +175,9 @@ class LiveLoop:
         place."""
         assert self.binder is not None and self.binder.step.target is not None
         return self.ledger.where(self.binder.step.target, self.eyes.snapshot())[1]
+
+    def target_label(self) -> str | None:
+        """The label of the track the target follows now (None for a fixed place or an unknown track)."""
+        track = self.target_track()
+        obj = self.eyes.snapshot().by_id().get(track) if track is not None else None
+        return None if obj is None else obj.label

@@ -107,7 +107,7 @@ def _grasp(ex: Execution, face: bool = False) -> Generator[Cue, None, str | None
         yield from _down(ex, yaw)
     here = ex.target_point()
     track = ex.target_track()
-    label = _label(ex, track)
+    label = ex.target_label()
     yield from grip(ex, CLOSED)
     half = cfg.object_half_size(label) if label is not None else None
     if half is not None and ex.fingers() > cfg.held_min_width:
@@ -128,13 +128,6 @@ def _grasp(ex: Execution, face: bool = False) -> Generator[Cue, None, str | None
     ex.notes.checks["memory"] = "not seen where it was grasped"
     ex.ledger.grasped(track, label or "", here, lifted)
     return None
-
-
-def _label(ex: Execution, track: str | None) -> str | None:
-    if track is None:
-        return None
-    obj = ex.eyes.snapshot().by_id().get(track)
-    return None if obj is None else obj.label
 
 
 def _above(ex: Execution, yaw: float) -> Iterator[Cue]:

@@ -14,7 +14,6 @@ import numpy as np
 from occ4m.executor.motion import CLOSED, ArmPath, FloatArray, top_down_grasp
 from occ4m.executor.primitives import check_target, follow, grip, hand_yaw, hold, hold_still, reach
 from occ4m.executor.skills.registry import register_skill
-from occ4m.executor.skills.touch import target_label
 from occ4m.schemas import Cue
 
 if TYPE_CHECKING:
@@ -34,7 +33,7 @@ def press(ex: Execution) -> Generator[Cue, None, bool]:
         return pose
 
     # nothing within the button's own footprint is an obstacle (its base, its cap: parts of one thing)
-    half = cfg.object_half_size(target_label(ex))
+    half = cfg.object_half_size(ex.target_label() or "")
     own = [(ex.target_point(), float(np.hypot(half[0], half[1])) + cfg.clear_m)] if half is not None else []
     yield from reach(ex, at(cfg.press_lift_m), settle=0, clear=own)
     # clear of what the hand was at (a touched cube between the fingers) they close

@@ -23,7 +23,6 @@ from occ4m.executor.loop import SkillFailure
 from occ4m.executor.motion import CLOSED, OPEN, FloatArray, top_down_grasp
 from occ4m.executor.primitives import check_target, grip, hand_yaw, hold, reach
 from occ4m.executor.skills.registry import register_skill
-from occ4m.executor.skills.touch import target_label
 from occ4m.schemas import Cue
 
 if TYPE_CHECKING:
@@ -82,7 +81,7 @@ def push(ex: Execution) -> Generator[Cue, None, bool]:
         raise SkillFailure("grasp", f"the fingers closed on nothing ({1000 * ex.fingers():.1f} mm)")
     # the ledger takes the object as carried to the destination (the hand hides it), where the camera's
     # next clean sightings of it go on from
-    ex.ledger.grasped(ex.target_track(), target_label(ex), ex.target_point(), ex.t)
+    ex.ledger.grasped(ex.target_track(), ex.target_label() or "", ex.target_point(), ex.t)
     there = np.array([dest[0], dest[1], obj[2]])
     # the object's centre onto the destination; where the arm's reach ends first, as near as it reaches
     end = _within(dest[:2], obj[:2], u, mount[:2], cfg.max_reach_m - 1e-3)

@@ -22,16 +22,9 @@ if TYPE_CHECKING:
     from occ4m.executor.core import Execution
 
 
-def target_label(ex: Execution) -> str:
-    """The label of the track the target follows now ('' for a fixed place or an unknown track)."""
-    track = ex.target_track()
-    obj = ex.eyes.snapshot().by_id().get(track) if track is not None else None
-    return obj.label if obj is not None else ""
-
-
 def top_height(ex: Execution) -> float:
     """The target's top above its centre point: its half height by label (0 for a flat or unknown one)."""
-    half = ex.config.object_half_size(target_label(ex))
+    half = ex.config.object_half_size(ex.target_label() or "")
     return float(half[2]) if half is not None else 0.0
 
 
